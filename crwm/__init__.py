@@ -1,0 +1,5 @@
+"""crwm: Causal Reward World Models for zero-shot reward design."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""Subcommands of the `crwm` command line, one module each."""
