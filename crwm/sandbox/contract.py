@@ -117,7 +117,9 @@ def as_batch_array(value: Any, batch: int, what: str) -> tuple[np.ndarray, bool]
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise SandboxError(f"{what} is a {type(value).__name__}, not a number or array; return arrays.") from None
+        raise SandboxError(
+            f"{what} is a {type(value).__name__}, not a number or array; return arrays."
+        ) from None
     if a.ndim == 0:
         return np.full(batch, float(a)), True
     if a.shape == (batch, 1):
@@ -143,7 +145,9 @@ def check_output(out: Any, batch: int) -> tuple[np.ndarray, dict[str, np.ndarray
             f"the total reward is a single number for a batch of {batch}; return one value per step, shape ({batch},)."
         )
     if len(out[1]) > MAX_COMPONENTS:
-        raise SandboxError(f"components has {len(out[1])} entries; return at most {MAX_COMPONENTS} named terms.")
+        raise SandboxError(
+            f"components has {len(out[1])} entries; return at most {MAX_COMPONENTS} named terms."
+        )
     components: dict[str, np.ndarray] = {}
     warnings: list[str] = []
     for key, value in out[1].items():

@@ -31,8 +31,20 @@ from crwm.sandbox.jobs import OBS_PREFIX
 
 Isolation = Literal["bwrap+rlimits", "rlimits"]
 BWRAP_ARGS = (
-    "--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc", "--tmpfs", "/tmp",
-    "--unshare-all", "--die-with-parent", "--new-session", "--cap-drop", "ALL",
+    "--ro-bind",
+    "/",
+    "/",
+    "--dev",
+    "/dev",
+    "--proc",
+    "/proc",
+    "--tmpfs",
+    "/tmp",
+    "--unshare-all",
+    "--die-with-parent",
+    "--new-session",
+    "--cap-drop",
+    "ALL",
 )
 REPLY_MARGIN_S = 5.0
 _LIVE: weakref.WeakSet[Sandbox] = weakref.WeakSet()
@@ -54,8 +66,14 @@ class _Worker:
         self.isolation = isolation
         self.stderr = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(
-            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr, env=env, cwd="/",
-            start_new_session=True, close_fds=True,
+            command,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.stderr,
+            env=env,
+            cwd="/",
+            start_new_session=True,
+            close_fds=True,
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
         self.stdin = self.proc.stdin.fileno()
@@ -107,7 +125,9 @@ class Sandbox:
     start_timeout_s: how long a cold worker may take to import numpy, torch and sympy.
     """
 
-    def __init__(self, memory_mb: int = 1024, bwrap: bool | None = None, start_timeout_s: float = 120.0) -> None:
+    def __init__(
+        self, memory_mb: int = 1024, bwrap: bool | None = None, start_timeout_s: float = 120.0
+    ) -> None:
         if memory_mb < 64:
             raise InputError(f"memory_mb={memory_mb} is too small for numpy and torch; give at least 64.")
         self.memory_bytes = int(memory_mb) << 20
@@ -122,7 +142,7 @@ class Sandbox:
 
     @property
     def isolation(self) -> Isolation:
-        """"bwrap+rlimits" once a bubblewrapped worker is running, else "rlimits"."""
+        """ "bwrap+rlimits" once a bubblewrapped worker is running, else "rlimits"."""
         with self._lock:
             self._ensure()
             assert self._worker is not None
@@ -161,9 +181,13 @@ class Sandbox:
             if self.want_bwrap and bwrap is None:
                 raise SandboxError("bwrap=True but the `bwrap` binary is not on PATH; install bubblewrap.")
             if not self._bwrap_broken:
-                self.isolation_note = "bubblewrap disabled" if self.want_bwrap is False else "bwrap not installed"
+                self.isolation_note = (
+                    "bubblewrap disabled" if self.want_bwrap is False else "bwrap not installed"
+                )
             return _Worker(command, env, "rlimits")
-        return _Worker([bwrap, *BWRAP_ARGS, "--", *command], env | {"CRWM_SANDBOX_PIDNS": "1"}, "bwrap+rlimits")
+        return _Worker(
+            [bwrap, *BWRAP_ARGS, "--", *command], env | {"CRWM_SANDBOX_PIDNS": "1"}, "bwrap+rlimits"
+        )
 
     def _ensure(self) -> None:
         """A ready worker, starting one (falling back from bubblewrap if it cannot start) when needed."""
@@ -186,7 +210,9 @@ class Sandbox:
                 self._ensure()
                 self.isolation_note = note
                 return
-            raise SandboxError(f"the sandbox worker did not start ({e}). Its stderr: {detail or '(empty)'}") from None
+            raise SandboxError(
+                f"the sandbox worker did not start ({e}). Its stderr: {detail or '(empty)'}"
+            ) from None
 
     def request(
         self, meta: dict[str, Any], arrays: Mapping[str, np.ndarray], timeout_s: float
@@ -195,16 +221,19 @@ class Sandbox:
         if not (0 < timeout_s <= 3600):
             raise InputError(f"timeout_s={timeout_s} must be in (0, 3600] seconds.")
         frame = wire.encode(
-            meta | {"timeout_s": float(timeout_s), "limits": {"memory_bytes": self.memory_bytes}}, dict(arrays)
+            meta | {"timeout_s": float(timeout_s), "limits": {"memory_bytes": self.memory_bytes}},
+            dict(arrays),
         )
         with self._lock:
             self._ensure()
             w = self._worker
             assert w is not None
             deadline = time.monotonic() + timeout_s + REPLY_MARGIN_S
+            started = time.perf_counter()
             try:
                 wire.write_all(w.stdin, frame, deadline)
                 reply = wire.read_frame(w.stdout, deadline, wire.MAX_HEADER_BYTES + (256 << 20))
+                reply[0]["worker_ms"] = round((time.perf_counter() - started) * 1000, 3)
             except wire.WireError as e:
                 w.kill()
                 self._worker = None
@@ -228,7 +257,9 @@ class Sandbox:
 def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """Observations as numeric arrays sharing one leading batch dimension, keyed for the wire."""
     if not isinstance(observations, Mapping) or not observations:
-        raise InputError("observations must be a non-empty dict {name: array with a leading batch dimension}.")
+        raise InputError(
+            "observations must be a non-empty dict {name: array with a leading batch dimension}."
+        )
     arrays: dict[str, np.ndarray] = {}
     for name, value in observations.items():
         if not isinstance(name, str) or not name.isidentifier():
@@ -242,11 +273,15 @@ def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]
             except (TypeError, ValueError):
                 raise InputError(f"observation {name!r} has dtype {a.dtype}; give numeric arrays.") from None
         if a.ndim == 0:
-            raise InputError(f"observation {name!r} is a scalar; give it a leading batch dimension, shape (batch, ...).")
+            raise InputError(
+                f"observation {name!r} is a scalar; give it a leading batch dimension, shape (batch, ...)."
+            )
         arrays[OBS_PREFIX + name] = a
     sizes = {a.shape[0] for a in arrays.values()}
     if len(sizes) != 1:
-        raise InputError(f"observations have different batch sizes {sorted(sizes)}; give every array the same first dimension.")
+        raise InputError(
+            f"observations have different batch sizes {sorted(sizes)}; give every array the same first dimension."
+        )
     return arrays
 
 
@@ -255,7 +290,9 @@ def describe_error(error: Mapping[str, Any]) -> str:
     where = f" (line {line})" if line else ""
     fix = error.get("fix") or ""
     kind = error.get("kind", "error")
-    return f"reward code {kind} error{where}: {error.get('message', 'unknown failure')}" + (f" {fix}" if fix else "")
+    return f"reward code {kind} error{where}: {error.get('message', 'unknown failure')}" + (
+        f" {fix}" if fix else ""
+    )
 
 
 def _worker_env() -> dict[str, str]:

@@ -25,7 +25,9 @@ from crwm.task import REWARD_FUNCTION, call_reward
 OBS_PREFIX = "obs:"
 
 
-def execute(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def execute(
+    meta: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Dispatch one request; any failure of the reward code becomes a structured error."""
     op = meta.get("op")
     try:
@@ -43,12 +45,20 @@ def execute(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[dict[s
 class RewardFailure(Exception):
     """A compile, contract or runtime failure of the reward code, with where it happened."""
 
-    def __init__(self, kind: str, message: str, line: int | None = None, col: int | None = None, fix: str = ""):
+    def __init__(
+        self, kind: str, message: str, line: int | None = None, col: int | None = None, fix: str = ""
+    ):
         super().__init__(message)
         self.kind, self.message, self.line, self.col, self.fix = kind, message, line, col, fix
 
     def as_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "message": self.message, "line": self.line, "col": self.col, "fix": self.fix}
+        return {
+            "kind": self.kind,
+            "message": self.message,
+            "line": self.line,
+            "col": self.col,
+            "fix": self.fix,
+        }
 
 
 def load(code: str) -> tuple[Callable[..., Any], bool]:
@@ -83,13 +93,19 @@ def guarded(thunk: Callable[[], Any], doing: str) -> Any:
     except RewardFailure:
         raise
     except SandboxViolation as e:
-        raise RewardFailure("violation", str(e), _reward_line(e), fix="Use only allow-listed array functions.") from None
+        raise RewardFailure(
+            "violation", str(e), _reward_line(e), fix="Use only allow-listed array functions."
+        ) from None
     except SandboxError as e:
         raise RewardFailure("contract", str(e), _reward_line(e)) from None
     except RecursionError:
-        raise RewardFailure("runtime", f"recursion too deep while {doing}", fix="Remove the recursion.") from None
+        raise RewardFailure(
+            "runtime", f"recursion too deep while {doing}", fix="Remove the recursion."
+        ) from None
     except MemoryError:
-        raise RewardFailure("limit", f"out of memory while {doing}", fix="Use less memory per step.") from None
+        raise RewardFailure(
+            "limit", f"out of memory while {doing}", fix="Use less memory per step."
+        ) from None
     except Exception as e:  # reward code may raise anything; the reply names it
         raise RewardFailure(
             "runtime",
@@ -115,7 +131,9 @@ def to_inputs(obs: Mapping[str, np.ndarray], torch_inputs: bool) -> dict[str, An
     return {k: torch.from_numpy(v.copy()) for k, v in obs.items()}
 
 
-def call(fn: Callable[..., Any], obs: Mapping[str, np.ndarray], torch_inputs: bool) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
+def call(
+    fn: Callable[..., Any], obs: Mapping[str, np.ndarray], torch_inputs: bool
+) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
     """One contract call on a batch; returns float64 (batch,) total and components plus warnings."""
     batch = _batch_size(obs)
     out = guarded(lambda: call_reward(fn, to_inputs(obs, torch_inputs)), "calling compute_reward")
@@ -125,13 +143,17 @@ def call(fn: Callable[..., Any], obs: Mapping[str, np.ndarray], torch_inputs: bo
 def _batch_size(obs: Mapping[str, np.ndarray]) -> int:
     sizes = {v.shape[0] if v.ndim else 0 for v in obs.values()}
     if len(sizes) != 1 or 0 in sizes:
-        raise RewardFailure("input", f"observations need one shared leading batch dimension; got sizes {sorted(sizes)}")
+        raise RewardFailure(
+            "input", f"observations need one shared leading batch dimension; got sizes {sorted(sizes)}"
+        )
     return sizes.pop()
 
 
-def run_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def run_job(
+    meta: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     fn, torch_inputs = load(meta["code"])
-    obs = {k[len(OBS_PREFIX):]: v for k, v in arrays.items() if k.startswith(OBS_PREFIX)}
+    obs = {k[len(OBS_PREFIX) :]: v for k, v in arrays.items() if k.startswith(OBS_PREFIX)}
     total, components, warnings = call(fn, obs, torch_inputs)
     out = {"total": total} | {f"component:{k}": v for k, v in components.items()}
     return {"ok": True, "components": list(components), "warnings": warnings}, out
@@ -143,7 +165,7 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
     t0 = time.perf_counter()
     fn, torch_inputs = load(meta["code"])
     timings["compile_ms"] = _ms(t0)
-    obs = {k[len(OBS_PREFIX):]: v for k, v in arrays.items() if k.startswith(OBS_PREFIX)}
+    obs = {k[len(OBS_PREFIX) :]: v for k, v in arrays.items() if k.startswith(OBS_PREFIX)}
 
     t0 = time.perf_counter()
     total, components, warnings = call(fn, obs, torch_inputs)
@@ -175,7 +197,10 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
     for i, (component, names) in enumerate(targets.items()):
         present = [n for n in names if n in obs]
         if not present:
-            dynamic[component] = {"verdict": "not_run", "reason": "none of its inputs is an observation of this call"}
+            dynamic[component] = {
+                "verdict": "not_run",
+                "reason": "none of its inputs is an observation of this call",
+            }
             continue
         result: dict[str, Any] = {"verdict": "identical", "runs": 0}
         for scale, moved in prune.perturbed(obs, present, grid, seed=1000 + i):
@@ -201,7 +226,9 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
         "single_step_ok": single_ok,
         "single_step_error": single_error,
         "warnings": warnings,
-        "static": {k: {"verdict": v.verdict, "reason": v.reason, "lines": v.lines} for k, v in static.items()},
+        "static": {
+            k: {"verdict": v.verdict, "reason": v.reason, "lines": v.lines} for k, v in static.items()
+        },
         "dynamic": dynamic,
         "timings": timings,
     }

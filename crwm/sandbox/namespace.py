@@ -31,7 +31,9 @@ class StandIn:
         object.__setattr__(self, "_StandIn__name", name)
 
     def __setattr__(self, key: str, value: Any) -> None:
-        raise SandboxViolation(f"{self.__name} is read-only inside reward code; assign to a local name instead.")
+        raise SandboxViolation(
+            f"{self.__name} is read-only inside reward code; assign to a local name instead."
+        )
 
     def __getattr__(self, key: str) -> Any:
         raise SandboxViolation(
@@ -143,7 +145,8 @@ def _torch_standin() -> StandIn:
     functional = StandIn("torch.nn.functional", _pick(torch.nn.functional, TORCH_FUNCTIONAL))
     members["nn"] = StandIn("torch.nn", {"functional": functional})
     members["jit"] = StandIn(
-        "torch.jit", {"script": _identity_decorator, "ignore": _identity_decorator, "unused": _identity_decorator}
+        "torch.jit",
+        {"script": _identity_decorator, "ignore": _identity_decorator, "unused": _identity_decorator},
     )
     return StandIn("torch", members)
 

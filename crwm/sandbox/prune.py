@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -64,6 +65,12 @@ class _ObsDict:
 
 
 _OBS = _ObsDict()
+
+
+@lru_cache(maxsize=4096)
+def _fn(name: str) -> Any:
+    """An uninterpreted sympy function class per name (creating one is slow; names repeat)."""
+    return sp.Function(name)
 
 
 def _sym(value: Any, node: ast.AST | None = None) -> sp.Basic:
@@ -160,7 +167,9 @@ class _Interpreter:
             self.statement(node, env, aliases, depth)
         raise Unproven("the function does not end with a return statement", stmts[-1] if stmts else None)
 
-    def statement(self, node: ast.stmt, env: dict[str, Any], aliases: dict[str, set[str]], depth: int) -> None:
+    def statement(
+        self, node: ast.stmt, env: dict[str, Any], aliases: dict[str, set[str]], depth: int
+    ) -> None:
         if isinstance(node, (ast.Pass, ast.Assert)):
             return
         if isinstance(node, ast.Expr):
@@ -236,21 +245,30 @@ class _Interpreter:
             if isinstance(holder, sp.Basic):
                 self._check_unshared(name, aliases, target)
                 index = self._index(target.slice, env, depth)
-                env[name] = sp.Function("setitem")(holder, index, _sym(value, target))
+                env[name] = _fn("setitem")(holder, index, _sym(value, target))
                 return
         raise Unproven("assignment to a target the walk cannot follow", target)
 
     @staticmethod
     def _check_unshared(name: str, aliases: dict[str, set[str]], node: ast.AST) -> None:
         if aliases.get(name):
-            raise Unproven(f"in-place update of {name!r}, which may share memory with {sorted(aliases[name])}", node)
+            raise Unproven(
+                f"in-place update of {name!r}, which may share memory with {sorted(aliases[name])}", node
+            )
 
-    def _effect_call(self, call: ast.Call, env: dict[str, Any], aliases: dict[str, set[str]], depth: int) -> None:
+    def _effect_call(
+        self, call: ast.Call, env: dict[str, Any], aliases: dict[str, set[str]], depth: int
+    ) -> None:
         func = call.func
         if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name):
             name = func.value.id
             holder = env.get(name)
-            if isinstance(holder, dict) and func.attr == "update" and len(call.args) == 1 and not call.keywords:
+            if (
+                isinstance(holder, dict)
+                and func.attr == "update"
+                and len(call.args) == 1
+                and not call.keywords
+            ):
                 other = self.expr(call.args[0], env, depth)
                 if isinstance(other, dict):
                     holder.update(other)
@@ -285,24 +303,24 @@ class _Interpreter:
             op = _BINOPS.get(type(node.op))
             if op is not None:
                 return self._binop(op, left, right, node)
-            return sp.Function(type(node.op).__name__.lower())(_sym(left, node), _sym(right, node))
+            return _fn(type(node.op).__name__.lower())(_sym(left, node), _sym(right, node))
         if isinstance(node, ast.UnaryOp):
             operand = self.expr(node.operand, env, depth)
             if isinstance(node.op, ast.USub):
                 return -_sym(operand, node)
             if isinstance(node.op, ast.UAdd):
                 return operand
-            return sp.Function(type(node.op).__name__.lower())(_sym(operand, node))
+            return _fn(type(node.op).__name__.lower())(_sym(operand, node))
         if isinstance(node, ast.Compare):
             args = [self.expr(node.left, env, depth), *(self.expr(c, env, depth) for c in node.comparators)]
             ops = "_".join(type(o).__name__.lower() for o in node.ops)
-            return sp.Function(f"compare_{ops}")(*(_sym(a, node) for a in args))
+            return _fn(f"compare_{ops}")(*(_sym(a, node) for a in args))
         if isinstance(node, ast.BoolOp):
             name = type(node.op).__name__.lower()
-            return sp.Function(f"bool_{name}")(*(_sym(self.expr(v, env, depth), node) for v in node.values))
+            return _fn(f"bool_{name}")(*(_sym(self.expr(v, env, depth), node) for v in node.values))
         if isinstance(node, ast.IfExp):
             parts = (node.test, node.body, node.orelse)
-            return sp.Function("ifexp")(*(_sym(self.expr(p, env, depth), node) for p in parts))
+            return _fn("ifexp")(*(_sym(self.expr(p, env, depth), node) for p in parts))
         if isinstance(node, (ast.Tuple, ast.List)):
             if any(isinstance(e, ast.Starred) for e in node.elts):
                 raise Unproven("starred element", node)
@@ -310,15 +328,19 @@ class _Interpreter:
         if isinstance(node, ast.Dict):
             if any(k is None for k in node.keys):
                 raise Unproven("dictionary unpacking", node)
-            return {self._constant_key(k, env, depth): self.expr(v, env, depth)  # type: ignore[arg-type]
-                    for k, v in zip(node.keys, node.values, strict=True)}
+            return {
+                self._constant_key(k, env, depth): self.expr(v, env, depth)  # type: ignore[arg-type]
+                for k, v in zip(node.keys, node.values, strict=True)
+            }
         if isinstance(node, ast.Subscript):
             return self._subscript(node, env, depth)
         if isinstance(node, ast.Attribute):
             return self._attribute(node, env, depth)
         if isinstance(node, ast.Call):
             return self._call(node, env, depth)
-        raise Unproven(f"{type(node).__name__} expression (comprehensions, lambdas and the like are not followed)", node)
+        raise Unproven(
+            f"{type(node).__name__} expression (comprehensions, lambdas and the like are not followed)", node
+        )
 
     @staticmethod
     def _binop(op: Callable[[Any, Any], Any], left: Any, right: Any, node: ast.AST) -> Any:
@@ -360,7 +382,7 @@ class _Interpreter:
                 except IndexError:
                     raise Unproven("index out of range", node) from None
             raise Unproven("computed index into a sequence", node)
-        return sp.Function("getitem")(_sym(base, node), self._index(node.slice, env, depth))
+        return _fn("getitem")(_sym(base, node), self._index(node.slice, env, depth))
 
     def _attribute(self, node: ast.Attribute, env: dict[str, Any], depth: int) -> Any:
         base = self.expr(node.value, env, depth)
@@ -369,9 +391,9 @@ class _Interpreter:
         if base is _OBS:
             raise Unproven("obs used other than obs[key] or obs.get(key)", node)
         if node.attr in SHAPE_ONLY:
-            return sp.Function(f"attr_{node.attr}")(sp.Symbol("shape"))
+            return _fn(f"attr_{node.attr}")(sp.Symbol("shape"))
         if node.attr in ("T", "real", "imag", "mT"):
-            return sp.Function(f"attr_{node.attr}")(_sym(base, node))
+            return _fn(f"attr_{node.attr}")(_sym(base, node))
         return _Callable(node.attr, receiver=base)
 
     def _call(self, node: ast.Call, env: dict[str, Any], depth: int) -> Any:
@@ -396,19 +418,24 @@ class _Interpreter:
         short = func.name.rsplit(".", 1)[-1]
         if func.name.startswith("helper:"):
             return self._inline(func.name[7:], args, kwargs, node, depth)
-        if func.receiver is None and func.name == "sum" and len(args) == 1 and isinstance(args[0], (tuple, list)):
+        if (
+            func.receiver is None
+            and func.name == "sum"
+            and len(args) == 1
+            and isinstance(args[0], (tuple, list))
+        ):
             return sp.Add(*(_sym(a, node) for a in args[0]))
         if func.receiver is None and func.name in ("float", "abs") and len(args) == 1 and not kwargs:
-            return sp.Function(func.name)(_sym(args[0], node))
+            return _fn(func.name)(_sym(args[0], node))
         if short in SHAPE_ONLY:
             args = [sp.Symbol("shape")] + args[1:] if func.receiver is None else args
             if func.receiver is not None:
-                return sp.Function(f"method_{short}")(sp.Symbol("shape"), *(_sym(a, node) for a in args))
+                return _fn(f"method_{short}")(sp.Symbol("shape"), *(_sym(a, node) for a in args))
         sym_args = [_sym(a, node) for a in args]
         sym_kwargs = [sp.Tuple(sp.Symbol(f"kw:{k}"), _sym(v, node)) for k, v in sorted(kwargs.items())]
         if func.receiver is not None:
-            return sp.Function(f"method_{func.name}")(_sym(func.receiver, node), *sym_args, *sym_kwargs)
-        return sp.Function(func.name)(*sym_args, *sym_kwargs)
+            return _fn(f"method_{func.name}")(_sym(func.receiver, node), *sym_args, *sym_kwargs)
+        return _fn(func.name)(*sym_args, *sym_kwargs)
 
     def _inline(self, name: str, args: list[Any], kwargs: dict[str, Any], node: ast.AST, depth: int) -> Any:
         if depth >= MAX_INLINE_DEPTH:
@@ -419,7 +446,9 @@ class _Interpreter:
             raise Unproven(f"helper {name!r} takes *args, **kwargs or positional-only arguments", node)
         params = [p.arg for p in (*a.args, *a.kwonlyargs)]
         env: dict[str, Any] = {}
-        defaults = dict(zip([p.arg for p in a.args][len(a.args) - len(a.defaults):], a.defaults, strict=True))
+        defaults = dict(
+            zip([p.arg for p in a.args][len(a.args) - len(a.defaults) :], a.defaults, strict=True)
+        )
         defaults.update({p.arg: d for p, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None})
         for p, v in zip(params, args, strict=False):
             env[p] = v
@@ -505,7 +534,9 @@ def static_dependence(
     except Unproven as e:
         at = f" (line {e.line})" if e.line else ""
         for component in pending:
-            out[component] = StaticResult("unknown", f"static walk stopped: {e.reason}{at}", [e.line] if e.line else [])
+            out[component] = StaticResult(
+                "unknown", f"static walk stopped: {e.reason}{at}", [e.line] if e.line else []
+            )
         return out
     except (RecursionError, MemoryError, ValueError, TypeError, AttributeError) as e:
         for component in pending:
@@ -517,7 +548,9 @@ def static_dependence(
             lines = sorted({ln for n in hit for ln in inputs.lines.get(n, [])})
             out[component] = StaticResult("depends", f"the total is a function of {', '.join(hit)}", lines)
         else:
-            out[component] = StaticResult("independent", "the coefficient of " + ", ".join(names) + " folds to zero")
+            out[component] = StaticResult(
+                "independent", "the coefficient of " + ", ".join(names) + " folds to zero"
+            )
     return out
 
 

@@ -11,6 +11,7 @@ import ast
 import builtins
 import copy
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 from RestrictedPython import RestrictingNodeTransformer, compile_restricted_exec, safe_builtins
@@ -97,21 +98,33 @@ class _RewardPolicy(RestrictingNodeTransformer):
 def parse_reward(code: str) -> tuple[ast.Module | None, list[CodeProblem]]:
     """Parse reward code; syntax errors come back as problems with line and column."""
     if len(code) > MAX_CODE_CHARS:
-        return None, [CodeProblem(f"reward code has {len(code)} characters, more than {MAX_CODE_CHARS}",
-                                  fix="Send only the reward function and its helpers.")]
+        return None, [
+            CodeProblem(
+                f"reward code has {len(code)} characters, more than {MAX_CODE_CHARS}",
+                fix="Send only the reward function and its helpers.",
+            )
+        ]
     try:
         tree = ast.parse(code, filename=FILENAME)
     except SyntaxError as e:
-        return None, [CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")]
+        return None, [
+            CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")
+        ]
     except (ValueError, RecursionError, MemoryError) as e:
-        return None, [CodeProblem(f"the code cannot be parsed ({type(e).__name__}: {e})",
-                                  fix="Send plain Python source without null bytes or extreme nesting.")]
+        return None, [
+            CodeProblem(
+                f"the code cannot be parsed ({type(e).__name__}: {e})",
+                fix="Send plain Python source without null bytes or extreme nesting.",
+            )
+        ]
     problems: list[CodeProblem] = []
     if not any(isinstance(n, ast.FunctionDef) and n.name == REWARD_FUNCTION for n in tree.body):
-        problems.append(CodeProblem(
-            f"no top-level function named {REWARD_FUNCTION}",
-            fix=f"Define `def {REWARD_FUNCTION}(...)` at module level returning (total, components).",
-        ))
+        problems.append(
+            CodeProblem(
+                f"no top-level function named {REWARD_FUNCTION}",
+                fix=f"Define `def {REWARD_FUNCTION}(...)` at module level returning (total, components).",
+            )
+        )
     return tree, problems
 
 
@@ -125,7 +138,10 @@ def compile_reward(code: str) -> tuple[Any, list[CodeProblem]]:
         tree = ast.fix_missing_locations(rewrite.visit(tree))
         result = compile_restricted_exec(tree, filename=FILENAME, policy=_RewardPolicy)
     except (RecursionError, MemoryError) as e:
-        return None, [*problems, CodeProblem(f"the code is too deeply nested to compile ({type(e).__name__})")]
+        return None, [
+            *problems,
+            CodeProblem(f"the code is too deeply nested to compile ({type(e).__name__})"),
+        ]
     problems += rewrite.problems
     for msg in result.errors:
         line = _line_of(msg)
@@ -144,7 +160,7 @@ def _line_of(msg: str) -> int | None:
 
 
 def _fix_for(msg: str) -> str:
-    if "starts with \"_\"" in msg or "invalid variable name" in msg or "invalid attribute name" in msg:
+    if 'starts with "_"' in msg or "invalid variable name" in msg or "invalid attribute name" in msg:
         return "Names and attributes starting with an underscore are not allowed; rename or use a public API."
     if "restricted name" in msg:
         return "Frame, code and generator internals are not reachable from reward code."
@@ -154,7 +170,9 @@ def _fix_for(msg: str) -> str:
 
 
 def _make_import(modules: dict[str, StandIn]) -> Any:
-    def guarded_import(name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0) -> Any:
+    def guarded_import(
+        name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0
+    ) -> Any:
         if level or name not in modules:
             raise SandboxViolation(
                 f"import of {name!r} is not allowed in reward code; only numpy, torch, math and typing "
@@ -195,9 +213,15 @@ EXTRA_BUILTINS = (
 ).split()
 
 
+@lru_cache(maxsize=1)
+def _modules() -> dict[str, StandIn]:
+    # Stand-ins are read-only to restricted code, and each request runs in its own child process.
+    return build_modules()
+
+
 def reward_globals() -> dict[str, Any]:
     """A fresh globals dict for one execution of restricted reward code."""
-    modules = build_modules()
+    modules = _modules()
     safe = dict(safe_builtins)
     for name in EXTRA_BUILTINS:
         safe[name] = getattr(builtins, name)
@@ -229,7 +253,9 @@ def load_reward(code: str) -> Any:
     exec(compiled, namespace)
     fn = namespace.get(REWARD_FUNCTION)
     if not callable(fn):
-        raise SandboxError(f"{REWARD_FUNCTION} is not a function after running the module level; define it with def.")
+        raise SandboxError(
+            f"{REWARD_FUNCTION} is not a function after running the module level; define it with def."
+        )
     return fn
 
 

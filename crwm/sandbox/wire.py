@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-DTYPES = {"float64": np.float64, "float32": np.float32, "int64": np.int64, "int32": np.int32, "bool": np.bool_}
+DTYPES = {
+    "float64": np.float64,
+    "float32": np.float32,
+    "int64": np.int64,
+    "int32": np.int32,
+    "bool": np.bool_,
+}
 MAX_HEADER_BYTES = 16 << 20
 
 
@@ -51,13 +57,20 @@ def decode(header: bytes, body: bytes) -> tuple[dict[str, Any], dict[str, np.nda
     for spec in specs:
         dtype = DTYPES.get(spec.get("dtype"))
         shape = spec.get("shape")
-        if dtype is None or not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        if (
+            dtype is None
+            or not isinstance(shape, list)
+            or not all(isinstance(s, int) and s >= 0 for s in shape)
+        ):
             raise WireError(f"malformed array spec {spec!r}")
         n = int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
         if offset + n > len(body):
             raise WireError("frame body shorter than its header says")
-        arrays[spec["name"]] = np.frombuffer(body, dtype=dtype, count=n // np.dtype(dtype).itemsize,
-                                             offset=offset).reshape(shape).copy()
+        arrays[spec["name"]] = (
+            np.frombuffer(body, dtype=dtype, count=n // np.dtype(dtype).itemsize, offset=offset)
+            .reshape(shape)
+            .copy()
+        )
         offset += n
     return meta, arrays
 
@@ -104,6 +117,29 @@ def read_frame(
     if n + size > max_bytes:
         raise WireError(f"frame of {n + size} bytes exceeds the limit of {max_bytes} bytes")
     return decode(header, read_exact(fd, size, deadline))
+
+
+def read_raw(fd: int, deadline: float | None, max_bytes: int = 1 << 30) -> tuple[dict[str, Any], bytes]:
+    """Read one frame without decoding its arrays: (meta, the whole frame's bytes), to pass it on."""
+    prefix = read_exact(fd, 8, deadline)
+    (n,) = struct.unpack("<Q", prefix)
+    if n > min(MAX_HEADER_BYTES, max_bytes):
+        raise WireError(f"frame header of {n} bytes exceeds the limit")
+    header = read_exact(fd, n, deadline)
+    size = body_size(header)
+    if n + size > max_bytes:
+        raise WireError(f"frame of {n + size} bytes exceeds the limit of {max_bytes} bytes")
+    try:
+        meta = json.loads(header)["meta"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise WireError(f"malformed frame header ({e})") from None
+    return meta, prefix + header + read_exact(fd, size, deadline)
+
+
+def split_frame(frame: bytes) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Decode a whole frame held in memory."""
+    (n,) = struct.unpack("<Q", frame[:8])
+    return decode(frame[8 : 8 + n], frame[8 + n :])
 
 
 def write_all(fd: int, data: bytes, deadline: float | None) -> None:

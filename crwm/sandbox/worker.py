@@ -90,17 +90,45 @@ def _limit_child(memory_bytes: int, cpu_s: int, max_fd: int) -> str:
     return str(os.getuid())
 
 
-def _child(meta: dict[str, Any], arrays: dict[str, np.ndarray], devnull: int, write_fd: int) -> None:
-    """Runs in the forked child; never returns."""
+REQUEST_FD, REPLY_FD = 3, 4
+
+
+class _Spare:
+    """A child forked ahead of time, waiting for its one request, so the fork is off the critical path."""
+
+    def __init__(self, devnull: int) -> None:
+        req_r, self.request_w = os.pipe()
+        self.reply_r, reply_w = os.pipe()
+        self.pid = os.fork()
+        if self.pid == 0:
+            os.close(self.request_w)
+            os.close(self.reply_r)
+            _child(req_r, reply_w, devnull)
+        os.close(req_r)
+        os.close(reply_w)
+
+    def close(self) -> None:
+        for fd in (self.request_w, self.reply_r):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _child(request_fd: int, reply_fd: int, devnull: int) -> None:
+    """Runs in the forked child: wait for one request, limit itself, answer, exit. Never returns."""
     try:
         os.setpgid(0, 0)
         _die_with_parent()
-        os.dup2(write_fd, CHILD_FD)
+        os.dup2(request_fd, REQUEST_FD)
+        os.dup2(reply_fd, REPLY_FD)
         for fd in (0, 1, 2):
             os.dup2(devnull, fd)
-        os.closerange(CHILD_FD + 1, 1 << 16)
+        os.closerange(REPLY_FD + 1, 1 << 16)
+        meta, arrays = wire.read_frame(REQUEST_FD, None)
         limits = meta.get("limits", {})
-        _limit_child(int(limits.get("memory_bytes", 1 << 30)), int(limits.get("cpu_s", 11)), CHILD_FD + 1)
+        cpu_s = max(1, math.ceil(float(meta.get("timeout_s", 10.0))) + 1)
+        _limit_child(int(limits.get("memory_bytes", 1 << 30)), cpu_s, REPLY_FD + 1)
         from crwm.sandbox import jobs
 
         reply_meta, reply_arrays = jobs.execute(meta, arrays)
@@ -109,15 +137,15 @@ def _child(meta: dict[str, Any], arrays: dict[str, np.ndarray], devnull: int, wr
         except (ValueError, TypeError) as e:
             data = wire.encode({"ok": False, "error": {"kind": "output", "message": f"reply not encodable: {e}"}})
         if len(data) > REPLY_LIMIT_BYTES:
-            data = wire.encode({"ok": False, "error": {
-                "kind": "limit", "message": f"the reward's output is {len(data)} bytes, over {REPLY_LIMIT_BYTES}",
-                "fix": "Return one value per step for the total and each component."}})
-        wire.write_all(CHILD_FD, data, None)
+            message = f"the reward's output is {len(data)} bytes, over {REPLY_LIMIT_BYTES}"
+            fix = "Return one value per step for the total and each component."
+            data = wire.encode({"ok": False, "error": {"kind": "limit", "message": message, "fix": fix}})
+        wire.write_all(REPLY_FD, data, None)
     except BaseException as e:  # the child must end through os._exit, whatever happened
         try:
-            wire.write_all(CHILD_FD, wire.encode({"ok": False, "error": {
-                "kind": "limit" if isinstance(e, MemoryError) else "internal",
-                "message": f"{type(e).__name__}: {str(e)[:500]}"}}), None)
+            kind = "limit" if isinstance(e, MemoryError) else "internal"
+            error = {"kind": kind, "message": f"{type(e).__name__}: {str(e)[:500]}"}
+            wire.write_all(REPLY_FD, wire.encode({"ok": False, "error": error}), None)
         except BaseException:
             pass
     finally:
@@ -126,17 +154,29 @@ def _child(meta: dict[str, Any], arrays: dict[str, np.ndarray], devnull: int, wr
 
 def _describe_death(status: int, timed_out: bool, timeout_s: float) -> dict[str, Any]:
     if timed_out:
-        return {"kind": "timeout", "message": f"the reward did not finish within {timeout_s:g} s and was killed",
-                "fix": "Remove unbounded loops; a reward must be a few array operations per batch."}
+        return {
+            "kind": "timeout",
+            "message": f"the reward did not finish within {timeout_s:g} s and was killed",
+            "fix": "Remove unbounded loops; a reward must be a few array operations per batch.",
+        }
     if os.WIFSIGNALED(status):
         sig = signal.Signals(os.WTERMSIG(status)).name
-        why = {"SIGXCPU": "it used up its CPU-time limit", "SIGKILL": "it was killed (CPU or memory limit)",
-               "SIGSEGV": "it crashed the interpreter (segmentation fault)"}.get(sig, f"it died of {sig}")
-        return {"kind": "limit", "message": f"the reward process ended without a reply: {why}",
-                "fix": "Keep the reward to bounded, vectorised array operations."}
-    return {"kind": "limit", "message": f"the reward process exited with status {os.WEXITSTATUS(status)} "
-            "without a reply (likely a memory or descriptor limit)",
-            "fix": "Use less memory per call."}
+        why = {
+            "SIGXCPU": "it used up its CPU-time limit",
+            "SIGKILL": "it was killed (CPU or memory limit)",
+            "SIGSEGV": "it crashed the interpreter (segmentation fault)",
+        }.get(sig, f"it died of {sig}")
+        return {
+            "kind": "limit",
+            "message": f"the reward process ended without a reply: {why}",
+            "fix": "Keep the reward to bounded, vectorised array operations.",
+        }
+    return {
+        "kind": "limit",
+        "message": f"the reward process exited with status {os.WEXITSTATUS(status)} "
+        "without a reply (likely a memory or descriptor limit)",
+        "fix": "Use less memory per call.",
+    }
 
 
 def _sweep_namespace() -> None:
@@ -155,41 +195,45 @@ def _sweep_namespace() -> None:
         pass
 
 
-def handle(meta: dict[str, Any], arrays: dict[str, np.ndarray], devnull: int, pidns: bool) -> dict[str, Any]:
-    """Fork a limited child for one request and return its reply (or why there is none)."""
+def handle(
+    spare: _Spare, meta: dict[str, Any], frame: bytes
+) -> tuple[dict[str, Any] | None, bytes | None, float]:
+    """Hand one request to the spare child; returns (error meta, None) or (None, reply frame), and ms taken."""
     timeout_s = float(meta.get("timeout_s", 10.0))
-    meta.setdefault("limits", {})["cpu_s"] = max(1, math.ceil(timeout_s) + 1)
-    read_fd, write_fd = os.pipe()
     started = time.monotonic()
-    pid = os.fork()
-    if pid == 0:
-        os.close(read_fd)
-        _child(meta, arrays, devnull, write_fd)
-    os.close(write_fd)
-    timed_out = False
-    reply: tuple[dict[str, Any], dict[str, np.ndarray]] | None = None
+    deadline = started + timeout_s
+    reply: bytes | None = None
+    error: dict[str, Any] | None = None
     try:
-        reply = wire.read_frame(read_fd, started + timeout_s, REPLY_LIMIT_BYTES)
+        wire.write_all(spare.request_w, frame, deadline)
+        _, reply = wire.read_raw(spare.reply_r, deadline, REPLY_LIMIT_BYTES + wire.MAX_HEADER_BYTES)
     except wire.WireError as e:
-        timed_out = "timed out" in str(e)
-        oversize = "exceeds the limit" in str(e)
-        if oversize:
-            reply = ({"ok": False, "error": {"kind": "limit", "message": f"the reward's reply was too large ({e})"}}, {})
-    finally:
-        os.close(read_fd)
-        for target in (lambda: os.killpg(pid, signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
-            try:
-                target()
-            except (ProcessLookupError, PermissionError):
-                pass
-        _, status = os.waitpid(pid, 0)
-        if pidns:
-            _sweep_namespace()
-    elapsed = (time.monotonic() - started) * 1000
-    if reply is None:
-        return {"meta": {"ok": False, "error": _describe_death(status, timed_out, timeout_s)}, "arrays": {},
-                "elapsed_ms": elapsed}
-    return {"meta": reply[0], "arrays": reply[1], "elapsed_ms": elapsed}
+        if "exceeds the limit" in str(e):
+            error = {"kind": "limit", "message": f"the reward's reply was too large ({e})"}
+        else:
+            _kill(spare.pid)
+            _, status = os.waitpid(spare.pid, 0)
+            spare.pid = 0
+            error = _describe_death(status, "timed out" in str(e), timeout_s)
+    return ({"ok": False, "error": error} if error else None), reply, (time.monotonic() - started) * 1000
+
+
+def _kill(pid: int) -> None:
+    for target in (lambda: os.killpg(pid, signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
+        try:
+            target()
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def _finish(spare: _Spare, pidns: bool) -> None:
+    """Kill and reap a used child (and, in a private pid namespace, anything it left behind)."""
+    if spare.pid:
+        _kill(spare.pid)
+        os.waitpid(spare.pid, 0)
+    spare.close()
+    if pidns:
+        _sweep_namespace()
 
 
 def main() -> int:
@@ -198,18 +242,21 @@ def main() -> int:
     _warm_up()
     devnull = os.open(os.devnull, os.O_RDWR)
     out = sys.stdout.fileno()
+    spare = _Spare(devnull)
     wire.write_all(out, wire.encode({"ready": True, "pid": os.getpid(), "uid": os.getuid()}), None)
     while True:
         try:
-            meta, arrays = wire.read_frame(0, None)
+            meta, frame = wire.read_raw(0, None)
         except wire.WireError:
             return 0  # the host closed our stdin or died: nothing left to serve
-        reply = handle(meta, arrays, devnull, pidns)
-        reply["meta"]["worker_ms"] = round(reply.pop("elapsed_ms"), 3)
+        error, reply, _ = handle(spare, meta, frame)
         try:
-            wire.write_all(out, wire.encode(reply["meta"], reply["arrays"]), None)
+            wire.write_all(out, reply if reply is not None else wire.encode(error or {}), None)
         except wire.WireError:
             return 0
+        finally:
+            _finish(spare, pidns)
+            spare = _Spare(devnull)
 
 
 if __name__ == "__main__":
