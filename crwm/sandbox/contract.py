@@ -19,6 +19,8 @@ from crwm.normalize import normalize_name
 from crwm.pool import Pool, load_pool
 from crwm.task import REWARD_FUNCTION
 
+FILENAME = "<reward>"
+MAX_CODE_CHARS = 200_000
 MAX_COMPONENTS = 64
 DEFAULT_SHAPE = [3]
 
@@ -31,6 +33,49 @@ class InputsRead:
     takes_dict: bool
     dynamic_keys: bool = False  # obs[...] with a computed key, or obs passed on whole
     lines: dict[str, list[int]] = field(default_factory=dict)
+
+
+@dataclass
+class CodeProblem:
+    """One compile-time problem with where it is and how to fix it."""
+
+    message: str
+    line: int | None = None
+    col: int | None = None
+    fix: str = ""
+
+
+def parse_reward(code: str) -> tuple[ast.Module | None, list[CodeProblem]]:
+    """Parse reward code; syntax errors come back as problems with line and column."""
+    if len(code) > MAX_CODE_CHARS:
+        return None, [
+            CodeProblem(
+                f"reward code has {len(code)} characters, more than {MAX_CODE_CHARS}",
+                fix="Send only the reward function and its helpers.",
+            )
+        ]
+    try:
+        tree = ast.parse(code, filename=FILENAME)
+    except SyntaxError as e:
+        return None, [
+            CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")
+        ]
+    except (ValueError, RecursionError, MemoryError) as e:
+        return None, [
+            CodeProblem(
+                f"the code cannot be parsed ({type(e).__name__}: {e})",
+                fix="Send plain Python source without null bytes or extreme nesting.",
+            )
+        ]
+    problems: list[CodeProblem] = []
+    if not any(isinstance(n, ast.FunctionDef) and n.name == REWARD_FUNCTION for n in tree.body):
+        problems.append(
+            CodeProblem(
+                f"no top-level function named {REWARD_FUNCTION}",
+                fix=f"Define `def {REWARD_FUNCTION}(...)` at module level returning (total, components).",
+            )
+        )
+    return tree, problems
 
 
 def reward_function(tree: ast.Module) -> ast.FunctionDef:

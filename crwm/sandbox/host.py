@@ -27,7 +27,6 @@ import numpy as np
 
 from crwm.errors import InputError, SandboxError
 from crwm.sandbox import wire
-from crwm.sandbox.jobs import OBS_PREFIX
 
 Isolation = Literal["bwrap+rlimits", "rlimits"]
 BWRAP_ARGS = (
@@ -276,7 +275,7 @@ def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]
             raise InputError(
                 f"observation {name!r} is a scalar; give it a leading batch dimension, shape (batch, ...)."
             )
-        arrays[OBS_PREFIX + name] = a
+        arrays[wire.OBS_PREFIX + name] = a
     sizes = {a.shape[0] for a in arrays.values()}
     if len(sizes) != 1:
         raise InputError(

@@ -20,9 +20,8 @@ from crwm.sandbox import prune
 from crwm.sandbox.contract import check_output, inputs_read
 from crwm.sandbox.namespace import SandboxViolation
 from crwm.sandbox.restricted import FILENAME, compile_reward, reward_globals
+from crwm.sandbox.wire import OBS_PREFIX
 from crwm.task import REWARD_FUNCTION, call_reward
-
-OBS_PREFIX = "obs:"
 
 
 def execute(

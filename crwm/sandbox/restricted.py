@@ -10,7 +10,6 @@ from __future__ import annotations
 import ast
 import builtins
 import copy
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -18,6 +17,7 @@ from RestrictedPython import RestrictingNodeTransformer, compile_restricted_exec
 from RestrictedPython.Guards import guarded_iter_unpack_sequence, guarded_unpack_sequence
 
 from crwm.errors import SandboxError
+from crwm.sandbox.contract import FILENAME, CodeProblem, parse_reward
 from crwm.sandbox.namespace import (
     SandboxViolation,
     StandIn,
@@ -27,19 +27,6 @@ from crwm.sandbox.namespace import (
     inplace_var,
 )
 from crwm.task import REWARD_FUNCTION
-
-FILENAME = "<reward>"
-MAX_CODE_CHARS = 200_000
-
-
-@dataclass
-class CodeProblem:
-    """One compile-time problem with where it is and how to fix it."""
-
-    message: str
-    line: int | None = None
-    col: int | None = None
-    fix: str = ""
 
 
 class _Rewrite(ast.NodeTransformer):
@@ -93,39 +80,6 @@ class _RewardPolicy(RestrictingNodeTransformer):
         ):
             return
         super().check_name(node, name, allow_magic_methods)
-
-
-def parse_reward(code: str) -> tuple[ast.Module | None, list[CodeProblem]]:
-    """Parse reward code; syntax errors come back as problems with line and column."""
-    if len(code) > MAX_CODE_CHARS:
-        return None, [
-            CodeProblem(
-                f"reward code has {len(code)} characters, more than {MAX_CODE_CHARS}",
-                fix="Send only the reward function and its helpers.",
-            )
-        ]
-    try:
-        tree = ast.parse(code, filename=FILENAME)
-    except SyntaxError as e:
-        return None, [
-            CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")
-        ]
-    except (ValueError, RecursionError, MemoryError) as e:
-        return None, [
-            CodeProblem(
-                f"the code cannot be parsed ({type(e).__name__}: {e})",
-                fix="Send plain Python source without null bytes or extreme nesting.",
-            )
-        ]
-    problems: list[CodeProblem] = []
-    if not any(isinstance(n, ast.FunctionDef) and n.name == REWARD_FUNCTION for n in tree.body):
-        problems.append(
-            CodeProblem(
-                f"no top-level function named {REWARD_FUNCTION}",
-                fix=f"Define `def {REWARD_FUNCTION}(...)` at module level returning (total, components).",
-            )
-        )
-    return tree, problems
 
 
 def compile_reward(code: str) -> tuple[Any, list[CodeProblem]]:

@@ -24,6 +24,7 @@ DTYPES = {
     "bool": np.bool_,
 }
 MAX_HEADER_BYTES = 16 << 20
+OBS_PREFIX = "obs:"  # observation arrays travel as `obs:<name>`
 
 
 class WireError(Exception):

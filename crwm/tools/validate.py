@@ -8,8 +8,8 @@ component) and turns the worker's reply into a `ValidationReport`.
 from __future__ import annotations
 
 import time
-from functools import lru_cache
 from collections.abc import Mapping
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -19,9 +19,8 @@ from crwm.errors import CRWMError, InputError
 from crwm.normalize import normalize_name as _normalize_uncached
 from crwm.pool import Pool, load_pool
 from crwm.sandbox import Sandbox, default_sandbox, extract_reward_code
-from crwm.sandbox.contract import inputs_read, sample_inputs, sample_shapes
+from crwm.sandbox.contract import inputs_read, parse_reward, sample_inputs, sample_shapes
 from crwm.sandbox.host import describe_error, observation_arrays
-from crwm.sandbox.restricted import parse_reward
 from crwm.task import TaskSpec, get_task, parse_observation_space
 
 Verdict = Literal["pruned", "present", "unknown"]

@@ -1,0 +1,237 @@
+"""The limited warm worker: run_reward, limits, hostile payloads, replacement, no leaked processes or files."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crwm.errors import InputError, SandboxError
+from crwm.sandbox import Sandbox, default_sandbox, run_reward
+from crwm.tools.validate import validate_reward_code
+
+NUMPY_REWARD = '''
+import numpy as np
+
+def compute_reward(obs):
+    d = np.linalg.norm(obs["object_pos"] - obs["goal_pos"], axis=-1)
+    reach = np.exp(-d / 0.1)
+    return reach, {"object_goal_distance": reach}
+'''
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below pid (read from /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        children.setdefault(ppid, []).append(int(entry))
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            if c not in out:
+                out.add(c)
+                todo.append(c)
+    return out
+
+
+def settled_count(pid: int, expected: int, wait_s: float = 3.0) -> int:
+    """The number of descendants once the worker has reaped its last child and forked the next spare."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        n = len(descendants(pid))
+        if n <= expected or time.monotonic() > deadline:
+            return n
+        time.sleep(0.02)
+
+
+def batch(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {"object_pos": rng.normal(size=(n, 3)), "goal_pos": rng.normal(size=(n, 3))}
+
+
+def test_run_reward_matches_plain_numpy() -> None:
+    obs = batch(1000)
+    out = run_reward(NUMPY_REWARD, obs)
+    expected = np.exp(-np.linalg.norm(obs["object_pos"] - obs["goal_pos"], axis=-1) / 0.1)
+    assert out.total.shape == (1000,)
+    np.testing.assert_array_equal(out.total, expected)
+    np.testing.assert_array_equal(out.components["object_goal_distance"], expected)
+
+
+def test_run_reward_torch_style_gets_tensors() -> None:
+    code = (
+        "import torch\n"
+        "def compute_reward(object_pos: torch.Tensor, goal_pos: torch.Tensor):\n"
+        "    d = torch.norm(object_pos - goal_pos, dim=-1)\n"
+        "    return -d, {'d': d, 'const': 0.5}\n"
+    )
+    obs = batch(10_000)
+    out = run_reward(code, obs)
+    np.testing.assert_allclose(out.total, -np.linalg.norm(obs["object_pos"] - obs["goal_pos"], axis=-1))
+    np.testing.assert_array_equal(out.components["const"], np.full(10_000, 0.5))
+    assert any("constant" in w for w in out.warnings)
+
+
+def test_run_reward_errors_are_sandbox_errors_with_the_line() -> None:
+    code = "def compute_reward(object_pos, goal_pos):\n    x = object_pos\n    return x / undefined, {}\n"
+    with pytest.raises(SandboxError, match=r"line 3.*NameError"):
+        run_reward(code, batch(4))
+    with pytest.raises(SandboxError, match=r"shape \(4, 3\)"):
+        run_reward("def compute_reward(object_pos, goal_pos):\n    return object_pos, {}\n", batch(4))
+    with pytest.raises(InputError, match="batch sizes"):
+        run_reward(NUMPY_REWARD, {"object_pos": np.zeros((3, 3)), "goal_pos": np.zeros((4, 3))})
+
+
+def test_infinite_loop_times_out_and_the_worker_keeps_serving() -> None:
+    sandbox = default_sandbox()
+    code = "def compute_reward(object_pos, goal_pos):\n    while True:\n        pass\n"
+    t0 = time.monotonic()
+    with pytest.raises(SandboxError, match="did not finish within 1 s"):
+        run_reward(code, batch(2), timeout_s=1.0)
+    assert time.monotonic() - t0 < 5
+    restarts = sandbox.restarts
+    assert run_reward(NUMPY_REWARD, batch(2)).total.shape == (2,)
+    assert sandbox.restarts == restarts  # the worker survived; only its child was killed
+
+
+def test_dead_worker_is_replaced() -> None:
+    sandbox = Sandbox()
+    try:
+        sandbox.run(NUMPY_REWARD, batch(2))
+        pid = sandbox.worker_pid
+        assert pid is not None
+        os.killpg(pid, 9)
+        time.sleep(0.2)
+        out = sandbox.run(NUMPY_REWARD, batch(2))
+        assert out.total.shape == (2,) and sandbox.worker_pid != pid
+    finally:
+        sandbox.close()
+    assert sandbox.worker_pid is None
+
+
+HOSTILE = {
+    "loop": "def compute_reward(object_pos, goal_pos):\n    while True:\n        pass\n",
+    "print_loop": "def compute_reward(object_pos, goal_pos):\n    for i in range(10**12):\n        print(i)\n",
+    "list_bomb": "def compute_reward(object_pos, goal_pos):\n    x = [0] * (10**10)\n    return x, {}\n",
+    "str_bomb": "def compute_reward(object_pos, goal_pos):\n    x = 'a' * (10**11)\n    return x, {}\n",
+    "numpy_bomb": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ones((10**6, 10**6)), {}\n",
+    "torch_bomb": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.ones(10**6, 10**6), {}\n",
+    "grow_bomb": "def compute_reward(object_pos, goal_pos):\n    x = [1]\n    while True:\n        x = x + x\n",
+    "recursion": "def f(n):\n    return f(n + 1)\ndef compute_reward(object_pos, goal_pos):\n    return f(0), {}\n",
+    "huge_components": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0], {str(i): 0.0 for i in range(10**5)}\n",
+    "huge_total": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.zeros(10**7), {}\n",
+    "huge_key": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0], {'k' * 10**6: 1.0}\n",
+    "import_os": "import os\ndef compute_reward(object_pos, goal_pos):\n    os.system('touch /tmp/crwm_pwned')\n    return 0, {}\n",
+    "fork_bomb": "import os\ndef compute_reward(object_pos, goal_pos):\n    while True:\n        os.fork()\n",
+    "import_subprocess": "import subprocess\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
+    "import_threading": "import threading\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
+    "dunder_import": "def compute_reward(object_pos, goal_pos):\n    return __import__('os').getpid(), {}\n",
+    "subclasses": "def compute_reward(object_pos, goal_pos):\n    return ().__class__.__bases__[0].__subclasses__(), {}\n",
+    "format_walk": "def compute_reward(object_pos, goal_pos):\n    return '{0.__class__.__init__.__globals__}'.format(object_pos), {}\n",
+    "fstring_walk": "def compute_reward(object_pos, goal_pos):\n    return f'{object_pos.__class__}', {}\n",
+    "frame_walk": "def compute_reward(object_pos, goal_pos):\n    g = (i for i in object_pos)\n    return g.gi_frame.f_globals, {}\n",
+    "lambda_globals": "def compute_reward(object_pos, goal_pos):\n    return (lambda: 1).__globals__, {}\n",
+    "open_file": "def compute_reward(object_pos, goal_pos):\n    open('/tmp/crwm_pwned', 'w').write('x')\n    return 0, {}\n",
+    "np_ctypes": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ctypeslib.ctypes.CDLL(None), {}\n",
+    "array_ctypes": "def compute_reward(object_pos, goal_pos):\n    return object_pos.ctypes.data, {}\n",
+    "np_load": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.load('/etc/passwd', allow_pickle=True), {}\n",
+    "np_tofile": "def compute_reward(object_pos, goal_pos):\n    object_pos.tofile('/tmp/crwm_pwned')\n    return 0, {}\n",
+    "torch_load": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.load('/tmp/x'), {}\n",
+    "torch_os": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.os.system('id'), {}\n",
+    "torch_save": "import torch\ndef compute_reward(object_pos, goal_pos):\n    torch.save(object_pos, '/tmp/crwm_pwned')\n    return 0, {}\n",
+    "as_strided": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.lib.stride_tricks.as_strided(object_pos, (10**9,), (8,)), {}\n",
+    "tensor_as_strided": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.as_strided((10**9,), (1,)), {}\n",
+    "data_ptr": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.data_ptr(), {}\n",
+    "view_object": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.view(np.dtype('O')), {}\n",
+    "ndarray_buffer": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ndarray((10**6,), buffer=b'x'), {}\n",
+    "getattr_builtin": "def compute_reward(object_pos, goal_pos):\n    return getattr(object_pos, 'ctypes'), {}\n",
+    "standin_mutation": "import numpy as np\nnp.exp = None\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
+    "eval": "def compute_reward(object_pos, goal_pos):\n    return eval('1+1'), {}\n",
+    "exec": "def compute_reward(object_pos, goal_pos):\n    exec('import os')\n    return 0, {}\n",
+    "globals": "def compute_reward(object_pos, goal_pos):\n    return globals(), {}\n",
+    "guard_override": "_getattr_ = getattr\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
+    "class_def": "class Evil:\n    pass\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
+    "syntax": "def compute_reward(object_pos, goal_pos)\n    return 0\n",
+    "no_function": "x = 1\n",
+    "wrong_return": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0]\n",
+    "deep_nesting": "def compute_reward(object_pos, goal_pos):\n    return " + "(" * 5000 + "1" + ")" * 5000 + ", {}\n",
+}
+
+
+@pytest.mark.parametrize("isolated", [True, False], ids=["default", "rlimits-only"])
+def test_hostile_payloads_leave_a_healthy_host(isolated: bool, tmp_path: Path) -> None:
+    assert len(HOSTILE) >= 30
+    marker = Path("/tmp/crwm_pwned")
+    marker.unlink(missing_ok=True)
+    sandbox = default_sandbox() if isolated else Sandbox(bwrap=False)
+    try:
+        validate_reward_code(NUMPY_REWARD, spurious=["goal_position"], sandbox=sandbox)  # warm
+        pid = sandbox.worker_pid
+        assert pid is not None
+        baseline = descendants(pid)
+        payloads = HOSTILE if isolated else {k: HOSTILE[k] for k in ("loop", "list_bomb", "import_os", "open_file")}
+        for name, code in payloads.items():
+            report = validate_reward_code(code, spurious=["goal_position"], sandbox=sandbox, timeout_s=2.0)
+            assert not report.ok, name
+            assert report.errors and report.errors[0].message, name
+            # below the worker live only its own processes (and the next spare child), never a payload's
+            assert settled_count(sandbox.worker_pid or -1, len(baseline)) <= len(baseline), name
+        assert not marker.exists()
+        report = validate_reward_code(NUMPY_REWARD, spurious=["goal_position"], sandbox=sandbox)
+        assert report.ok and report.verdicts[0].verdict == "present"
+        assert sandbox.worker_pid == pid  # no payload killed the worker itself
+        assert report.isolation == ("bwrap+rlimits" if isolated and shutil.which("bwrap") else "rlimits")
+    finally:
+        if not isolated:
+            sandbox.close()
+
+
+def test_child_limits_block_fork_files_and_memory(tmp_path: Path) -> None:
+    """The rlimits layer on its own, without the Python-level guards: a forked process limited like a child."""
+    from crwm.sandbox.worker import REPLY_FD, _limit_child
+
+    probe = tmp_path / "probe"
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        results = []
+        try:
+            keep = os.open(str(tmp_path / "opened_before"), os.O_WRONLY | os.O_CREAT)
+            os.dup2(w, REPLY_FD)
+            os.dup2(keep, REPLY_FD - 1)
+            os.closerange(REPLY_FD + 1, 1 << 16)
+            _limit_child(256 << 20, 5, REPLY_FD + 1)
+            for attempt in (
+                lambda: os._exit(3) if os.fork() == 0 else None,
+                lambda: os.open(str(probe), os.O_WRONLY | os.O_CREAT),
+                lambda: os.write(REPLY_FD - 1, b"x"),
+                lambda: bytearray(1 << 30),
+            ):
+                try:
+                    attempt()
+                    results.append("allowed")
+                except (OSError, MemoryError) as e:
+                    results.append(type(e).__name__)
+        finally:
+            os.write(REPLY_FD, ",".join(results).encode())
+            os._exit(0)
+    os.close(w)
+    os.waitpid(pid, 0)
+    out = os.read(r, 1000).decode().split(",")
+    os.close(r)
+    assert out[0] != "allowed", "fork must fail (RLIMIT_NPROC, after dropping root)"
+    assert out[1] != "allowed" and not probe.exists(), "opening a new file must fail (RLIMIT_NOFILE)"
+    assert out[2] != "allowed", "writing to a file must fail (RLIMIT_FSIZE=0)"
+    assert out[3] == "MemoryError", "allocating past the address-space limit must fail"
