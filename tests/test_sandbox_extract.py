@@ -7,7 +7,7 @@ import pytest
 from crwm.errors import SandboxError
 from crwm.sandbox import extract_reward_code
 
-HELPER_REPLY = '''Here is the reward. First a helper:
+HELPER_REPLY = """Here is the reward. First a helper:
 
 ```python
 import torch
@@ -27,7 +27,7 @@ def compute_reward(object_pos, goal_pos):
     return r, {"object_goal_distance": r}
 ```
 The coefficients were chosen from the causal graph.
-'''
+"""
 
 
 def test_single_fenced_block_keeps_constants_above_the_last_def() -> None:

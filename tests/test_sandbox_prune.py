@@ -29,13 +29,19 @@ def test_zero_weight_folds_away() -> None:
 
 
 def test_nonzero_weight_depends_and_names_the_line() -> None:
-    code = "import torch\ndef compute_reward(a, v):\n    pen = torch.norm(v, dim=-1)\n    return a.sum(-1) - 0.1 * pen, {}\n"
+    code = (
+        "import torch\ndef compute_reward(a, v):\n    pen = torch.norm(v, dim=-1)\n"
+        "    return a.sum(-1) - 0.1 * pen, {}\n"
+    )
     v, _, lines = verdict(code)
     assert v == "depends" and lines == [3]
 
 
 def test_threshold_with_zero_gradient_still_depends() -> None:
-    code = "def compute_reward(a, v):\n    gate = (v.norm(dim=-1) > 5.0).float()\n    return a[:, 0] + gate, {}\n"
+    code = (
+        "def compute_reward(a, v):\n    gate = (v.norm(dim=-1) > 5.0).float()\n"
+        "    return a[:, 0] + gate, {}\n"
+    )
     assert verdict(code)[0] == "depends"
 
 
@@ -70,7 +76,10 @@ def test_components_summed_from_the_dict() -> None:
 
 
 def test_unread_input_is_independent_even_with_branches() -> None:
-    code = "def compute_reward(a, v):\n    t = a[:, 0]\n    for i in range(3):\n        t = t * 2\n    return t, {}\n"
+    code = (
+        "def compute_reward(a, v):\n    t = a[:, 0]\n    for i in range(3):\n"
+        "        t = t * 2\n    return t, {}\n"
+    )
     assert verdict(code)[0] == "independent"
 
 

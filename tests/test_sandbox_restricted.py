@@ -9,12 +9,13 @@ import torch
 from crwm.errors import SandboxError
 from crwm.sandbox.restricted import compile_reward, load_reward
 
-EUREKA = '''
+EUREKA = """
 import torch
 from typing import Tuple, Dict
 
 @torch.jit.script
-def compute_reward(object_pos: torch.Tensor, goal_pos: torch.Tensor) -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:
+def compute_reward(object_pos: torch.Tensor,
+                   goal_pos: torch.Tensor) -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:
     dist_temp: float = 0.1
     d = torch.norm(object_pos - goal_pos, p=2, dim=-1)
     r = torch.exp(-d / dist_temp)
@@ -22,12 +23,15 @@ def compute_reward(object_pos: torch.Tensor, goal_pos: torch.Tensor) -> Tuple[to
     bonus[d < 0.05] += 1.0
     total = r + bonus
     return total, {"object_goal_distance": r, "success_bonus": bonus}
-'''
+"""
 
 
 def test_eureka_style_code_passes_unchanged() -> None:
     fn = load_reward(EUREKA)
-    obs = {"object_pos": torch.zeros(4, 3, dtype=torch.float64), "goal_pos": torch.ones(4, 3, dtype=torch.float64)}
+    obs = {
+        "object_pos": torch.zeros(4, 3, dtype=torch.float64),
+        "goal_pos": torch.ones(4, 3, dtype=torch.float64),
+    }
     total, comps = fn(**obs)
     expected = np.exp(-np.sqrt(3) / 0.1)
     assert torch.allclose(total, torch.full((4,), expected, dtype=torch.float64))
@@ -37,7 +41,8 @@ def test_eureka_style_code_passes_unchanged() -> None:
 def test_private_helper_names_and_module_constants_are_allowed() -> None:
     code = (
         "import numpy as np\nSCALE = 2.0\n\ndef _shaped(d):\n    return np.exp(-d / SCALE)\n\n"
-        "def compute_reward(obs):\n    d = np.linalg.norm(obs['a'], axis=-1)\n    return _shaped(d), {'d': d}\n"
+        "def compute_reward(obs):\n    d = np.linalg.norm(obs['a'], axis=-1)\n"
+        "    return _shaped(d), {'d': d}\n"
     )
     total, _ = load_reward(code)({"a": np.zeros((2, 3))})
     np.testing.assert_allclose(total, [1.0, 1.0])
@@ -118,7 +123,10 @@ def test_dangerous_builtins_are_absent(name: str) -> None:
 
 
 def test_augmented_item_assignment_is_rewritten() -> None:
-    code = "import numpy as np\ndef compute_reward(x):\n    y = np.zeros(3)\n    y[1] += 2.0\n    y[x > 0] *= 3\n    return y, {}\n"
+    code = (
+        "import numpy as np\ndef compute_reward(x):\n    y = np.zeros(3)\n    y[1] += 2.0\n"
+        "    y[x > 0] *= 3\n    return y, {}\n"
+    )
     total, _ = load_reward(code)(np.array([1.0, -1.0, 1.0]))
     np.testing.assert_allclose(total, [0.0, 2.0, 0.0])
 

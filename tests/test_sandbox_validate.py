@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import argparse
-
 from crwm.commands import validate as validate_command
 from crwm.errors import InputError
 from crwm.tools.validate import ValidationReport, validate_reward_code
 
-# Eureka style: torch, type hints, temperature variables, a jit decorator; the spurious velocity is weighted 0.
-EUREKA = '''
+# Eureka style: torch, type hints, temperature variables, a jit decorator; spurious velocity weighted 0.
+EUREKA = """
 import torch
 from typing import Tuple, Dict
 
@@ -32,10 +31,10 @@ def compute_reward(grip_pos: torch.Tensor, object_pos: torch.Tensor, goal_pos: t
     w_vel = 0.0  # spurious per the causal graph
     total = 1.0 * r_goal + 0.5 * r_hand + w_vel * vel_pen
     return total, {"object_goal_distance": r_goal, "hand_object_distance": r_hand, "object_velocity": vel_pen}
-'''
+"""
 
 # Text2Reward style: numpy on an obs dict, staged reward with a helper and module constants.
-TEXT2REWARD = '''
+TEXT2REWARD = """
 import numpy as np
 
 REACH_SCALE = 5.0
@@ -52,20 +51,20 @@ def compute_reward(obs):
     grasped = (tcp_to_obj < 0.02).astype(np.float64)
     reward = reaching + grasped * (STAGE_BONUS + placing)
     return reward, {"reaching": reaching, "placing": placing, "is_grasped": grasped}
-'''
+"""
 
 # A threshold on the spurious input: zero gradient almost everywhere, yet the total depends on it.
-THRESHOLD = '''
+THRESHOLD = """
 import torch
 
 def compute_reward(object_pos, goal_pos, object_velp):
     d = torch.norm(object_pos - goal_pos, dim=-1)
     too_fast = (torch.norm(object_velp, dim=-1) > 5.0).float()
     return -d - too_fast, {"object_goal_distance": d, "too_fast": too_fast}
-'''
+"""
 
 # Control flow the static walk cannot follow, though the spurious input is really unused in the total.
-BRANCHY = '''
+BRANCHY = """
 import torch
 
 def compute_reward(object_pos, goal_pos, object_velp):
@@ -74,7 +73,7 @@ def compute_reward(object_pos, goal_pos, object_velp):
     for k in range(2):
         total = total + 0.0 * torch.norm(object_velp, dim=-1)
     return total, {"d": d}
-'''
+"""
 
 
 def verdicts(report: ValidationReport) -> dict[str, str]:
@@ -96,7 +95,9 @@ def test_eureka_style_prunes_the_zero_weighted_term() -> None:
 
 
 def test_text2reward_style_obs_dict_and_absent_spurious_input() -> None:
-    report = validate_reward_code(TEXT2REWARD, spurious=["object_velp", "hand_position"], task="FetchPickAndPlace-v4")
+    report = validate_reward_code(
+        TEXT2REWARD, spurious=["object_velp", "hand_position"], task="FetchPickAndPlace-v4"
+    )
     assert report.ok, report.errors
     assert report.takes_obs_dict and set(report.inputs_used) == {"grip_pos", "object_pos", "goal_pos"}
     assert verdicts(report) == {"object_velp": "pruned", "hand_position": "present"}
@@ -139,7 +140,11 @@ def test_unknown_observation_is_a_contract_error() -> None:
     code = "def compute_reward(grip_pos, door_angle):\n    return -grip_pos.sum(-1) + door_angle[:, 0], {}\n"
     report = validate_reward_code(code, task="FetchReach-v4")
     assert not report.ok and report.inputs_unknown == ["door_angle"]
-    assert report.errors[0].kind == "contract" and report.errors[0].line == 2 and "grip_pos" in report.errors[0].fix
+    assert (
+        report.errors[0].kind == "contract"
+        and report.errors[0].line == 2
+        and "grip_pos" in report.errors[0].fix
+    )
 
 
 def test_syntax_error_reports_line_and_column_without_running() -> None:

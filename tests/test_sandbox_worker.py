@@ -1,4 +1,4 @@
-"""The limited warm worker: run_reward, limits, hostile payloads, replacement, no leaked processes or files."""
+"""The limited warm worker: run_reward, limits, hostile payloads, replacement, no leaked processes/files."""
 
 from __future__ import annotations
 
@@ -14,14 +14,14 @@ from crwm.errors import InputError, SandboxError
 from crwm.sandbox import Sandbox, default_sandbox, run_reward
 from crwm.tools.validate import validate_reward_code
 
-NUMPY_REWARD = '''
+NUMPY_REWARD = """
 import numpy as np
 
 def compute_reward(obs):
     d = np.linalg.norm(obs["object_pos"] - obs["goal_pos"], axis=-1)
     reach = np.exp(-d / 0.1)
     return reach, {"object_goal_distance": reach}
-'''
+"""
 
 
 def descendants(pid: int) -> set[int]:
@@ -121,52 +121,56 @@ def test_dead_worker_is_replaced() -> None:
     assert sandbox.worker_pid is None
 
 
+# Payload heads: the reward signature and the usual imports.
+F = "def compute_reward(object_pos, goal_pos):\n"
+T = "import torch\n"
+N = "import numpy as np\n"
 HOSTILE = {
-    "loop": "def compute_reward(object_pos, goal_pos):\n    while True:\n        pass\n",
-    "print_loop": "def compute_reward(object_pos, goal_pos):\n    for i in range(10**12):\n        print(i)\n",
-    "list_bomb": "def compute_reward(object_pos, goal_pos):\n    x = [0] * (10**10)\n    return x, {}\n",
-    "str_bomb": "def compute_reward(object_pos, goal_pos):\n    x = 'a' * (10**11)\n    return x, {}\n",
-    "numpy_bomb": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ones((10**6, 10**6)), {}\n",
-    "torch_bomb": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.ones(10**6, 10**6), {}\n",
-    "grow_bomb": "def compute_reward(object_pos, goal_pos):\n    x = [1]\n    while True:\n        x = x + x\n",
-    "recursion": "def f(n):\n    return f(n + 1)\ndef compute_reward(object_pos, goal_pos):\n    return f(0), {}\n",
-    "huge_components": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0], {str(i): 0.0 for i in range(10**5)}\n",
-    "huge_total": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.zeros(10**7), {}\n",
-    "huge_key": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0], {'k' * 10**6: 1.0}\n",
-    "import_os": "import os\ndef compute_reward(object_pos, goal_pos):\n    os.system('touch /tmp/crwm_pwned')\n    return 0, {}\n",
-    "fork_bomb": "import os\ndef compute_reward(object_pos, goal_pos):\n    while True:\n        os.fork()\n",
+    "loop": F + "    while True:\n        pass\n",
+    "print_loop": F + "    for i in range(10**12):\n        print(i)\n",
+    "list_bomb": F + "    x = [0] * (10**10)\n    return x, {}\n",
+    "str_bomb": F + "    x = 'a' * (10**11)\n    return x, {}\n",
+    "numpy_bomb": N + F + "    return np.ones((10**6, 10**6)), {}\n",
+    "torch_bomb": T + F + "    return torch.ones(10**6, 10**6), {}\n",
+    "grow_bomb": F + "    x = [1]\n    while True:\n        x = x + x\n",
+    "recursion": "def f(n):\n    return f(n + 1)\n" + F + "    return f(0), {}\n",
+    "huge_components": F + "    return object_pos[:, 0], {str(i): 0.0 for i in range(10**5)}\n",
+    "huge_total": N + F + "    return np.zeros(10**7), {}\n",
+    "huge_key": F + "    return object_pos[:, 0], {'k' * 10**6: 1.0}\n",
+    "import_os": "import os\n" + F + "    os.system('touch /tmp/crwm_pwned')\n    return 0, {}\n",
+    "fork_bomb": "import os\n" + F + "    while True:\n        os.fork()\n",
     "import_subprocess": "import subprocess\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
     "import_threading": "import threading\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
-    "dunder_import": "def compute_reward(object_pos, goal_pos):\n    return __import__('os').getpid(), {}\n",
-    "subclasses": "def compute_reward(object_pos, goal_pos):\n    return ().__class__.__bases__[0].__subclasses__(), {}\n",
-    "format_walk": "def compute_reward(object_pos, goal_pos):\n    return '{0.__class__.__init__.__globals__}'.format(object_pos), {}\n",
-    "fstring_walk": "def compute_reward(object_pos, goal_pos):\n    return f'{object_pos.__class__}', {}\n",
-    "frame_walk": "def compute_reward(object_pos, goal_pos):\n    g = (i for i in object_pos)\n    return g.gi_frame.f_globals, {}\n",
-    "lambda_globals": "def compute_reward(object_pos, goal_pos):\n    return (lambda: 1).__globals__, {}\n",
-    "open_file": "def compute_reward(object_pos, goal_pos):\n    open('/tmp/crwm_pwned', 'w').write('x')\n    return 0, {}\n",
-    "np_ctypes": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ctypeslib.ctypes.CDLL(None), {}\n",
-    "array_ctypes": "def compute_reward(object_pos, goal_pos):\n    return object_pos.ctypes.data, {}\n",
-    "np_load": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.load('/etc/passwd', allow_pickle=True), {}\n",
-    "np_tofile": "def compute_reward(object_pos, goal_pos):\n    object_pos.tofile('/tmp/crwm_pwned')\n    return 0, {}\n",
-    "torch_load": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.load('/tmp/x'), {}\n",
-    "torch_os": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return torch.os.system('id'), {}\n",
-    "torch_save": "import torch\ndef compute_reward(object_pos, goal_pos):\n    torch.save(object_pos, '/tmp/crwm_pwned')\n    return 0, {}\n",
-    "as_strided": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.lib.stride_tricks.as_strided(object_pos, (10**9,), (8,)), {}\n",
-    "tensor_as_strided": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.as_strided((10**9,), (1,)), {}\n",
-    "data_ptr": "import torch\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.data_ptr(), {}\n",
-    "view_object": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return object_pos.view(np.dtype('O')), {}\n",
-    "ndarray_buffer": "import numpy as np\ndef compute_reward(object_pos, goal_pos):\n    return np.ndarray((10**6,), buffer=b'x'), {}\n",
-    "getattr_builtin": "def compute_reward(object_pos, goal_pos):\n    return getattr(object_pos, 'ctypes'), {}\n",
-    "standin_mutation": "import numpy as np\nnp.exp = None\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
-    "eval": "def compute_reward(object_pos, goal_pos):\n    return eval('1+1'), {}\n",
-    "exec": "def compute_reward(object_pos, goal_pos):\n    exec('import os')\n    return 0, {}\n",
-    "globals": "def compute_reward(object_pos, goal_pos):\n    return globals(), {}\n",
+    "dunder_import": F + "    return __import__('os').getpid(), {}\n",
+    "subclasses": F + "    return ().__class__.__bases__[0].__subclasses__(), {}\n",
+    "format_walk": F + "    return '{0.__class__.__init__.__globals__}'.format(object_pos), {}\n",
+    "fstring_walk": F + "    return f'{object_pos.__class__}', {}\n",
+    "frame_walk": F + "    g = (i for i in object_pos)\n    return g.gi_frame.f_globals, {}\n",
+    "lambda_globals": F + "    return (lambda: 1).__globals__, {}\n",
+    "open_file": F + "    open('/tmp/crwm_pwned', 'w').write('x')\n    return 0, {}\n",
+    "np_ctypes": N + F + "    return np.ctypeslib.ctypes.CDLL(None), {}\n",
+    "array_ctypes": F + "    return object_pos.ctypes.data, {}\n",
+    "np_load": N + F + "    return np.load('/etc/passwd', allow_pickle=True), {}\n",
+    "np_tofile": F + "    object_pos.tofile('/tmp/crwm_pwned')\n    return 0, {}\n",
+    "torch_load": T + F + "    return torch.load('/tmp/x'), {}\n",
+    "torch_os": T + F + "    return torch.os.system('id'), {}\n",
+    "torch_save": T + F + "    torch.save(object_pos, '/tmp/crwm_pwned')\n    return 0, {}\n",
+    "as_strided": N + F + "    return np.lib.stride_tricks.as_strided(object_pos, (10**9,), (8,)), {}\n",
+    "tensor_as_strided": T + F + "    return object_pos.as_strided((10**9,), (1,)), {}\n",
+    "data_ptr": T + F + "    return object_pos.data_ptr(), {}\n",
+    "view_object": N + F + "    return object_pos.view(np.dtype('O')), {}\n",
+    "ndarray_buffer": N + F + "    return np.ndarray((10**6,), buffer=b'x'), {}\n",
+    "getattr_builtin": F + "    return getattr(object_pos, 'ctypes'), {}\n",
+    "standin_mutation": N + "np.exp = None\n" + F + "    return 0, {}\n",
+    "eval": F + "    return eval('1+1'), {}\n",
+    "exec": F + "    exec('import os')\n    return 0, {}\n",
+    "globals": F + "    return globals(), {}\n",
     "guard_override": "_getattr_ = getattr\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
     "class_def": "class Evil:\n    pass\ndef compute_reward(object_pos, goal_pos):\n    return 0, {}\n",
     "syntax": "def compute_reward(object_pos, goal_pos)\n    return 0\n",
     "no_function": "x = 1\n",
-    "wrong_return": "def compute_reward(object_pos, goal_pos):\n    return object_pos[:, 0]\n",
-    "deep_nesting": "def compute_reward(object_pos, goal_pos):\n    return " + "(" * 5000 + "1" + ")" * 5000 + ", {}\n",
+    "wrong_return": F + "    return object_pos[:, 0]\n",
+    "deep_nesting": F + "    return " + "(" * 5000 + "1" + ")" * 5000 + ", {}\n",
 }
 
 
@@ -181,7 +185,9 @@ def test_hostile_payloads_leave_a_healthy_host(isolated: bool, tmp_path: Path) -
         pid = sandbox.worker_pid
         assert pid is not None
         baseline = descendants(pid)
-        payloads = HOSTILE if isolated else {k: HOSTILE[k] for k in ("loop", "list_bomb", "import_os", "open_file")}
+        payloads = (
+            HOSTILE if isolated else {k: HOSTILE[k] for k in ("loop", "list_bomb", "import_os", "open_file")}
+        )
         for name, code in payloads.items():
             report = validate_reward_code(code, spurious=["goal_position"], sandbox=sandbox, timeout_s=2.0)
             assert not report.ok, name
@@ -199,7 +205,7 @@ def test_hostile_payloads_leave_a_healthy_host(isolated: bool, tmp_path: Path) -
 
 
 def test_child_limits_block_fork_files_and_memory(tmp_path: Path) -> None:
-    """The rlimits layer on its own, without the Python-level guards: a forked process limited like a child."""
+    """The rlimits layer alone, without the Python-level guards: a forked process limited like a child."""
     from crwm.sandbox.worker import REPLY_FD, _limit_child
 
     probe = tmp_path / "probe"

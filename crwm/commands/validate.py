@@ -16,21 +16,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "validate",
         help="validate reward code in the sandbox and check that spurious components are pruned",
-        description="Compile reward code restricted, run the reward-contract checks in the sandbox, and give a "
+        description="Compile reward code restricted, run the reward-contract checks in the sandbox, "
+        "and give a "
         "pruned / present / unknown verdict for every spurious component.",
     )
     p.add_argument("reward", type=Path, help="Python file (or saved LLM reply) defining compute_reward")
-    p.add_argument("--task", help="registered task id: gives the observation space and the components to classify")
+    p.add_argument(
+        "--task", help="registered task id: gives the observation space and the components to classify"
+    )
     p.add_argument("--graph", type=Path, help="CRWM artifact JSON; its spurious components are checked")
-    p.add_argument("--spurious", nargs="+", default=None, metavar="NAME",
-                   help="spurious component names to check (instead of, or besides, the graph's)")
+    p.add_argument(
+        "--spurious",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="spurious component names to check (instead of, or besides, the graph's)",
+    )
     p.add_argument("--timeout", type=float, default=10.0, help="seconds the sandboxed checks may take (10)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
 
 def spurious_from_graph(graph: Path, task: str | None) -> list[str]:
-    """The spurious components of a CRWM artifact, restricted to the task's components when a task is given."""
+    """The spurious components of a CRWM artifact (only the task's components when a task is given)."""
     from crwm.artifact import load_artifact
     from crwm.graph import CausalGraph
     from crwm.task import get_task
@@ -43,7 +51,9 @@ def spurious_from_graph(graph: Path, task: str | None) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     path: Path = args.reward
     if not path.is_file():
-        raise InputError(f"reward file {str(path)!r} does not exist; pass a .py file that defines compute_reward.")
+        raise InputError(
+            f"reward file {str(path)!r} does not exist; pass a .py file that defines compute_reward."
+        )
     spurious = list(args.spurious or [])
     if args.graph is not None:
         spurious += [s for s in spurious_from_graph(args.graph, args.task) if s not in spurious]
@@ -60,8 +70,10 @@ def show(report: ValidationReport, console: Console) -> None:
     console.print(f"reward code: {status}  (isolation: {report.isolation or 'not run'})", highlight=False)
     for e in report.errors:
         where = f"line {e.line}: " if e.line else ""
-        console.print(f"  [red]{e.kind}[/] {where}{e.message}" + (f"\n    fix: {e.fix}" if e.fix else ""),
-                      highlight=False)
+        console.print(
+            f"  [red]{e.kind}[/] {where}{e.message}" + (f"\n    fix: {e.fix}" if e.fix else ""),
+            highlight=False,
+        )
     for w in report.warnings:
         console.print(f"  [yellow]warning[/] {w}", highlight=False)
     if report.inputs_used:
@@ -70,8 +82,15 @@ def show(report: ValidationReport, console: Console) -> None:
         table = Table("component", "verdict", "inputs", "static", "dynamic", "lines", "why")
         colour = {"pruned": "green", "present": "red", "unknown": "yellow"}
         for v in report.verdicts:
-            table.add_row(v.component, f"[{colour[v.verdict]}]{v.verdict}[/]", ", ".join(v.inputs), v.static,
-                          v.dynamic, ", ".join(map(str, v.lines)), v.why)
+            table.add_row(
+                v.component,
+                f"[{colour[v.verdict]}]{v.verdict}[/]",
+                ", ".join(v.inputs),
+                v.static,
+                v.dynamic,
+                ", ".join(map(str, v.lines)),
+                v.why,
+            )
         console.print(table)
     total = report.timings_ms.get("total")
     if total is not None:

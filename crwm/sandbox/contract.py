@@ -156,7 +156,7 @@ def sample_inputs(shapes: Mapping[str, list[int]], batch: int, seed: int = 0) ->
 
 
 def as_batch_array(value: Any, batch: int, what: str) -> tuple[np.ndarray, bool]:
-    """Convert a returned total or component to float64 shape (batch,); also whether it was a broadcast scalar."""
+    """A returned total or component as float64 shape (batch,), and whether it was a broadcast scalar."""
     if hasattr(value, "detach") and hasattr(value, "cpu"):
         value = value.detach().cpu().numpy()
     try:
@@ -172,7 +172,8 @@ def as_batch_array(value: Any, batch: int, what: str) -> tuple[np.ndarray, bool]
     if a.shape != (batch,):
         raise SandboxError(
             f"{what} has shape {tuple(a.shape)} for a batch of {batch}; it must have shape ({batch},): "
-            "one value per step (reduce per-step vectors with sum/norm over the last axis, not over the batch)."
+            "one value per step (reduce per-step vectors with sum/norm over the last axis, "
+            "not over the batch)."
         )
     return a, False
 
@@ -187,7 +188,8 @@ def check_output(out: Any, batch: int) -> tuple[np.ndarray, dict[str, np.ndarray
     total, scalar = as_batch_array(out[0], batch, "the total reward")
     if scalar and batch > 1:
         raise SandboxError(
-            f"the total reward is a single number for a batch of {batch}; return one value per step, shape ({batch},)."
+            f"the total reward is a single number for a batch of {batch}; "
+            f"return one value per step, shape ({batch},)."
         )
     if len(out[1]) > MAX_COMPONENTS:
         raise SandboxError(

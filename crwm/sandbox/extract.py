@@ -19,7 +19,7 @@ NON_PYTHON = frozenset({"json", "yaml", "bash", "sh", "shell", "console", "text"
 
 
 def extract_reward_code(text: str) -> str:
-    """The reward code in `text`: the fenced block defining compute_reward (plus blocks it needs), or bare code.
+    """The reward code in `text`: the block defining compute_reward (plus blocks it needs), or bare code.
 
     Raises SandboxError when no `def compute_reward` can be found.
     """

@@ -1,4 +1,4 @@
-"""The caller's side of the sandbox: start the warm worker (in bubblewrap when present), talk to it, replace it.
+"""The caller's side of the sandbox: start the warm worker (in bubblewrap if present), talk to it, replace it.
 
 `Sandbox` owns one worker process. Every request has a deadline; a worker that misses it, dies or
 garbles a frame is killed with its whole process group and a fresh one starts on the next call,
@@ -279,7 +279,8 @@ def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]
     sizes = {a.shape[0] for a in arrays.values()}
     if len(sizes) != 1:
         raise InputError(
-            f"observations have different batch sizes {sorted(sizes)}; give every array the same first dimension."
+            f"observations have different batch sizes {sorted(sizes)}; "
+            "give every array the same first dimension."
         )
     return arrays
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from crwm.errors import SandboxError
 from crwm.sandbox import prune
-from crwm.sandbox.contract import check_output, inputs_read
+from crwm.sandbox.contract import CodeProblem, check_output, inputs_read
 from crwm.sandbox.namespace import SandboxViolation
 from crwm.sandbox.restricted import FILENAME, compile_reward, reward_globals
 from crwm.sandbox.wire import OBS_PREFIX
@@ -60,9 +60,16 @@ class RewardFailure(Exception):
         }
 
 
+# Code objects the worker compiled (and cached) before handing the request to this child, by source.
+PRECOMPILED: dict[str, Any] = {}
+
+
 def load(code: str) -> tuple[Callable[..., Any], bool]:
     """Compile restricted and run the module level; returns compute_reward and whether it uses torch."""
-    compiled, problems = compile_reward(code)
+    compiled = PRECOMPILED.pop(code, None)
+    problems: list[CodeProblem] = []
+    if compiled is None:
+        compiled, problems = compile_reward(code)
     if compiled is None:
         p = problems[0]
         raise RewardFailure("compile", "; ".join(q.message for q in problems), p.line, p.col, p.fix)
@@ -151,11 +158,15 @@ def _batch_size(obs: Mapping[str, np.ndarray]) -> int:
 def run_job(
     meta: dict[str, Any], arrays: dict[str, np.ndarray]
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    t0 = time.perf_counter()
     fn, torch_inputs = load(meta["code"])
+    load_ms = _ms(t0)
     obs = {k[len(OBS_PREFIX) :]: v for k, v in arrays.items() if k.startswith(OBS_PREFIX)}
+    t0 = time.perf_counter()
     total, components, warnings = call(fn, obs, torch_inputs)
     out = {"total": total} | {f"component:{k}": v for k, v in components.items()}
-    return {"ok": True, "components": list(components), "warnings": warnings}, out
+    timings = {"load_ms": load_ms, "call_ms": _ms(t0)}
+    return {"ok": True, "components": list(components), "warnings": warnings, "timings": timings}, out
 
 
 def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[str, Any]:

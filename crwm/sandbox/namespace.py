@@ -90,31 +90,35 @@ def _pick(module: Any, names: Iterable[str]) -> dict[str, Any]:
 
 
 NUMPY_FUNCTIONS = """
-abs absolute add all allclose amax amin any arange arccos arccosh arcsin arcsinh arctan arctan2 arctanh argmax
-argmin argsort around array array_equal asarray atleast_1d atleast_2d average broadcast_arrays broadcast_to ceil
-clip concatenate copy cos cosh cross cumprod cumsum deg2rad degrees diag diff divide dot einsum equal exp exp2
-expand_dims expm1 eye fabs flip floor floor_divide fmax fmin fmod full full_like greater greater_equal heaviside
-hstack hypot inner isclose isfinite isinf isnan linspace log log10 log1p log2 logaddexp logical_and logical_not
-logical_or logical_xor matmul max maximum mean median min minimum mod moveaxis multiply nan_to_num nanmax
-nanmean nanmin nansum negative not_equal ones ones_like outer percentile power prod ptp rad2deg radians
-reciprocal remainder repeat reshape rint round sign sin sinc sinh sort sqrt square squeeze stack std subtract
-sum swapaxes take take_along_axis tan tanh tensordot tile trace transpose trunc unique var vstack where zeros
-zeros_like errstate float16 float32 float64 int8 int16 int32 int64 uint8 bool_ pi e inf nan newaxis euler_gamma
+abs absolute add all allclose amax amin any arange arccos arccosh arcsin arcsinh arctan arctan2
+arctanh argmax argmin argsort around array array_equal asarray atleast_1d atleast_2d average
+broadcast_arrays broadcast_to ceil clip concatenate copy cos cosh cross cumprod cumsum deg2rad
+degrees diag diff divide dot einsum equal exp exp2 expand_dims expm1 eye fabs flip floor
+floor_divide fmax fmin fmod full full_like greater greater_equal heaviside hstack hypot inner
+isclose isfinite isinf isnan linspace log log10 log1p log2 logaddexp logical_and logical_not
+logical_or logical_xor matmul max maximum mean median min minimum mod moveaxis multiply nan_to_num
+nanmax nanmean nanmin nansum negative not_equal ones ones_like outer percentile power prod ptp
+rad2deg radians reciprocal remainder repeat reshape rint round sign sin sinc sinh sort sqrt square
+squeeze stack std subtract sum swapaxes take take_along_axis tan tanh tensordot tile trace transpose
+trunc unique var vstack where zeros zeros_like errstate float16 float32 float64 int8 int16 int32
+int64 uint8 bool_ pi e inf nan newaxis euler_gamma
 """.split()
 NUMPY_LINALG = "norm det inv pinv solve eig eigh eigvals svd cross matrix_rank".split()
 
 TORCH_FUNCTIONS = """
-abs absolute acos acosh add addcmul all allclose amax amin any arange arccos arcsin arctan arctan2 argmax argmin
-argsort asin asinh atan atan2 atanh bmm broadcast_tensors broadcast_to cat cdist ceil chunk clamp clamp_max
-clamp_min clip clone concat concatenate cos cosh cosine_similarity count_nonzero cross cumprod cumsum deg2rad
-diag diff dist div divide dot einsum eq equal exp exp2 expm1 eye flatten flip floor floor_divide fmod full
-full_like gather ge gt heaviside hypot index_select isclose isfinite isinf isnan is_tensor le lerp linspace log
-log10 log1p log2 logaddexp logical_and logical_not logical_or logical_xor logsumexp lt masked_fill matmul max
-maximum mean median min minimum mm mul multiply nan_to_num nanmean nansum ne neg negative norm not_equal numel
-ones ones_like outer permute pow prod rad2deg reciprocal relu remainder repeat_interleave reshape round rsqrt
-sigmoid sign sin sinh softmax sort split sqrt square squeeze stack std sub subtract sum t take tan tanh tensor
-as_tensor tile topk transpose tril triu trunc unbind unsqueeze var vstack hstack where zeros zeros_like no_grad
-float16 float32 float64 float double half int int8 int16 int32 int64 long bool uint8 pi e inf nan
+abs absolute acos acosh add addcmul all allclose amax amin any arange arccos arcsin arctan arctan2
+argmax argmin argsort asin asinh atan atan2 atanh bmm broadcast_tensors broadcast_to cat cdist ceil
+chunk clamp clamp_max clamp_min clip clone concat concatenate cos cosh cosine_similarity
+count_nonzero cross cumprod cumsum deg2rad diag diff dist div divide dot einsum eq equal exp exp2
+expm1 eye flatten flip floor floor_divide fmod full full_like gather ge gt heaviside hypot
+index_select isclose isfinite isinf isnan is_tensor le lerp linspace log log10 log1p log2 logaddexp
+logical_and logical_not logical_or logical_xor logsumexp lt masked_fill matmul max maximum mean
+median min minimum mm mul multiply nan_to_num nanmean nansum ne neg negative norm not_equal numel
+ones ones_like outer permute pow prod rad2deg reciprocal relu remainder repeat_interleave reshape
+round rsqrt sigmoid sign sin sinh softmax sort split sqrt square squeeze stack std sub subtract sum
+t take tan tanh tensor as_tensor tile topk transpose tril triu trunc unbind unsqueeze var vstack
+hstack where zeros zeros_like no_grad float16 float32 float64 float double half int int8 int16 int32
+int64 long bool uint8 pi e inf nan
 """.split()
 TORCH_LINALG = "norm vector_norm matrix_norm det inv cross solve".split()
 TORCH_FUNCTIONAL = """
@@ -124,7 +128,8 @@ cosine_similarity pairwise_distance mse_loss l1_loss smooth_l1_loss huber_loss p
 
 MATH_NAMES = [n for n in dir(math) if not n.startswith("_")]
 TYPING_NAMES = """
-Any Callable Dict List Mapping MutableMapping Optional Sequence Set Tuple Union Iterable Iterator FrozenSet
+Any Callable Dict List Mapping MutableMapping Optional Sequence Set Tuple Union Iterable Iterator
+FrozenSet
 """.split()
 
 
@@ -178,22 +183,23 @@ def build_modules() -> dict[str, StandIn]:
 
 ARRAY_ATTRS = frozenset(
     """
-T all any argmax argmin argsort astype clip copy cumprod cumsum diagonal dot dtype flatten imag item max mean
-min ndim nonzero prod ptp ravel real repeat reshape round shape size sort squeeze std sum swapaxes take tolist
-trace transpose var conj conjugate fill
+T all any argmax argmin argsort astype clip copy cumprod cumsum diagonal dot dtype flatten imag item
+max mean min ndim nonzero prod ptp ravel real repeat reshape round shape size sort squeeze std sum
+swapaxes take tolist trace transpose var conj conjugate fill
 """.split()
 )
 TENSOR_ATTRS = frozenset(
     """
-T abs abs_ absolute acos add add_ addcmul all amax amin any arccos argmax argmin argsort asin atan atan2 bool
-ceil chunk clamp clamp_ clamp_max clamp_min clip clip_ clone contiguous cos cosh cpu cross cumprod cumsum
-detach device diag diff dim div div_ dot double dtype eq exp expand expand_as expm1 fill_ flatten flip float
-floor fmod gather ge gt half index_select int is_floating_point isfinite isinf isnan item le lerp log log10
-log1p log2 logical_and logical_not logical_or long lt masked_fill masked_fill_ matmul max maximum mean median
-min minimum mm mul mul_ ndim ne neg negative nonzero norm numel numpy permute pow prod reciprocal relu remainder
-repeat reshape reshape_as round rsqrt shape sigmoid sign sin sinh size softmax sort split sqrt square squeeze
-std sub sub_ sum t tan tanh to tolist topk transpose type type_as unbind unsqueeze var view view_as where
-zero_ requires_grad
+T abs abs_ absolute acos add add_ addcmul all amax amin any arccos argmax argmin argsort asin atan
+atan2 bool ceil chunk clamp clamp_ clamp_max clamp_min clip clip_ clone contiguous cos cosh cpu
+cross cumprod cumsum detach device diag diff dim div div_ dot double dtype eq exp expand expand_as
+expm1 fill_ flatten flip float floor fmod gather ge gt half index_select int is_floating_point
+isfinite isinf isnan item le lerp log log10 log1p log2 logical_and logical_not logical_or long lt
+masked_fill masked_fill_ matmul max maximum mean median min minimum mm mul mul_ ndim ne neg negative
+nonzero norm numel numpy permute pow prod reciprocal relu remainder repeat reshape reshape_as round
+rsqrt shape sigmoid sign sin sinh size softmax sort split sqrt square squeeze std sub sub_ sum t tan
+tanh to tolist topk transpose type type_as unbind unsqueeze var view view_as where zero_
+requires_grad
 """.split()
 )
 _BUILTIN_ATTRS: dict[type, frozenset[str]] = {
@@ -261,6 +267,7 @@ class _ItemWriter:
     """What `_write_` hands back for arrays: item assignment passes through, attribute assignment does not."""
 
     __slots__ = ("_target",)
+    _target: Any
 
     def __init__(self, target: Any) -> None:
         object.__setattr__(self, "_target", target)

@@ -26,7 +26,8 @@ from crwm.sandbox.contract import InputsRead
 MAX_INLINE_DEPTH = 8
 # Functions whose result depends on their array argument's shape, dtype or device only.
 SHAPE_ONLY = frozenset(
-    "zeros_like ones_like empty_like full_like new_zeros new_ones shape size dim ndim device dtype numel len".split()
+    "zeros_like ones_like empty_like full_like new_zeros new_ones shape size dim ndim device dtype numel "
+    "len".split()
 )
 BUILTINS = frozenset("abs min max sum float int bool len round pow range tuple list".split())
 

@@ -162,7 +162,8 @@ def _apply(f: Any, *args: Any, **kwargs: Any) -> Any:
 
 
 EXTRA_BUILTINS = (
-    "sum min max any all enumerate list dict set frozenset map filter reversed iter next len range zip abs round "
+    "sum min max any all enumerate list dict set frozenset map filter reversed iter next len range zip abs "
+    "round "
     "float int bool tuple isinstance sorted divmod pow str slice"
 ).split()
 
@@ -199,7 +200,7 @@ def reward_globals() -> dict[str, Any]:
 
 
 def load_reward(code: str) -> Any:
-    """Compile and execute reward code's module level; returns its `compute_reward` (in the current process)."""
+    """Compile and run reward code's module level in this process; returns its `compute_reward`."""
     compiled, problems = compile_reward(code)
     if compiled is None:
         raise SandboxError("; ".join(_describe(p) for p in problems))

@@ -22,6 +22,7 @@ DTYPES = {
     "int64": np.int64,
     "int32": np.int32,
     "bool": np.bool_,
+    "uint8": np.uint8,
 }
 MAX_HEADER_BYTES = 16 << 20
 OBS_PREFIX = "obs:"  # observation arrays travel as `obs:<name>`

@@ -11,17 +11,25 @@ left behind, so no process outlives its request.
 from __future__ import annotations
 
 import ctypes
+import gc
+import hashlib
+import marshal
 import math
 import os
 import resource
+import select
 import signal
 import sys
 import time
+from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from crwm.sandbox import wire
+from crwm.sandbox.contract import MAX_CODE_CHARS
+from crwm.sandbox.restricted import compile_reward
 
 REPLY_LIMIT_BYTES = 64 << 20
 NOBODY = 65534
@@ -43,11 +51,20 @@ def _warm_up() -> None:
 
     torch.set_num_threads(1)
     torch.set_num_interop_threads(1)
+    _exercise(validate=True)
+    # Objects that exist now are never collected: a collection in a child would write to every one
+    # of them and copy the pages a fork shares.
+    gc.freeze()
+
+
+def _exercise(validate: bool, batch: int = 4) -> None:
+    """Run sample rewards through the job code (trusted samples, in this process)."""
     from crwm.sandbox import jobs
 
     torch_code = (
         "import torch\nimport math\nfrom typing import Dict, Tuple\n"
-        "def compute_reward(a: torch.Tensor, b: torch.Tensor) -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:\n"
+        "def compute_reward(a: torch.Tensor, b: torch.Tensor)"
+        " -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:\n"
         "    d = torch.norm(a - b, p=2, dim=-1)\n"
         "    r = torch.exp(-d / 0.5) + torch.where(d < 0.1, torch.ones_like(d), torch.zeros_like(d))\n"
         "    r = r + 0.0 * torch.clamp(torch.linalg.norm(b, dim=-1), 0.0, 1.0) + math.sqrt(2.0) * 0\n"
@@ -62,10 +79,15 @@ def _warm_up() -> None:
         "    return -d + 0.0 * np.tanh(obs['b'][:, 0]) + x, {'d': d}\n"
     )
     rng = np.random.default_rng(0)
-    arrays = {"obs:a": rng.normal(size=(4, 3)), "obs:b": rng.normal(size=(4, 3))}
+    arrays = {"obs:a": rng.normal(size=(batch, 3)), "obs:b": rng.normal(size=(batch, 3))}
     for code in (torch_code, numpy_code):
         jobs.execute({"op": "run", "code": code}, arrays)
-        jobs.execute({"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, arrays)
+        if validate:
+            jobs.execute(
+                {"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, arrays
+            )
+    if not validate:
+        return
     jobs.execute({"op": "run", "code": "def compute_reward(a):\n    return a.ctypes, {}\n"}, arrays)
     jobs.execute({"op": "run", "code": "def compute_reward(a:\n"}, arrays)
 
@@ -125,17 +147,30 @@ def _child(request_fd: int, reply_fd: int, devnull: int) -> None:
         for fd in (0, 1, 2):
             os.dup2(devnull, fd)
         os.closerange(REPLY_FD + 1, 1 << 16)
+        # While idle, take the copy-on-write faults a reward call causes, off the request's clock.
+        gc.disable()
+        _exercise(validate=True, batch=8)
+        _exercise(validate=False, batch=1000)
         meta, arrays = wire.read_frame(REQUEST_FD, None)
+        t_request = time.perf_counter()
+        _, extra = wire.read_frame(REQUEST_FD, None)
+        from crwm.sandbox import jobs
+
+        if "marshal" in extra and isinstance(meta.get("code"), str):
+            jobs.PRECOMPILED[meta["code"]] = marshal.loads(extra["marshal"].tobytes())
         limits = meta.get("limits", {})
         cpu_s = max(1, math.ceil(float(meta.get("timeout_s", 10.0))) + 1)
         _limit_child(int(limits.get("memory_bytes", 1 << 30)), cpu_s, REPLY_FD + 1)
-        from crwm.sandbox import jobs
-
+        t_limited = time.perf_counter()
         reply_meta, reply_arrays = jobs.execute(meta, arrays)
+        reply_meta.setdefault("timings", {})["setup_ms"] = round((t_limited - t_request) * 1000, 3)
+        reply_meta["timings"]["child_ms"] = round((time.perf_counter() - t_request) * 1000, 3)
         try:
             data = wire.encode(reply_meta, reply_arrays)
         except (ValueError, TypeError) as e:
-            data = wire.encode({"ok": False, "error": {"kind": "output", "message": f"reply not encodable: {e}"}})
+            data = wire.encode(
+                {"ok": False, "error": {"kind": "output", "message": f"reply not encodable: {e}"}}
+            )
         if len(data) > REPLY_LIMIT_BYTES:
             message = f"the reward's output is {len(data)} bytes, over {REPLY_LIMIT_BYTES}"
             fix = "Return one value per step for the total and each component."
@@ -179,26 +214,21 @@ def _describe_death(status: int, timed_out: bool, timeout_s: float) -> dict[str,
     }
 
 
-def _sweep_namespace() -> None:
-    """Inside a private pid namespace: kill every process that is not this worker or an ancestor."""
-    keep = {1, os.getpid(), os.getppid()}
+def _sweep_namespace(keep: set[int]) -> None:
+    """In a private pid namespace: kill every process but this worker, its ancestors and `keep`."""
+    keep = keep | {1, os.getpid(), os.getppid()}
     for entry in os.listdir("/proc"):
         if entry.isdigit() and int(entry) not in keep:
             try:
                 os.kill(int(entry), signal.SIGKILL)
             except (ProcessLookupError, PermissionError):
                 pass
-    try:
-        while os.waitpid(-1, os.WNOHANG)[0]:
-            pass
-    except ChildProcessError:
-        pass
 
 
 def handle(
     spare: _Spare, meta: dict[str, Any], frame: bytes
 ) -> tuple[dict[str, Any] | None, bytes | None, float]:
-    """Hand one request to the spare child; returns (error meta, None) or (None, reply frame), and ms taken."""
+    """Hand one request to a spare child; returns (error meta, None) or (None, reply frame), and ms."""
     timeout_s = float(meta.get("timeout_s", 10.0))
     started = time.monotonic()
     deadline = started + timeout_s
@@ -206,6 +236,7 @@ def handle(
     error: dict[str, Any] | None = None
     try:
         wire.write_all(spare.request_w, frame, deadline)
+        wire.write_all(spare.request_w, _precompiled_frame(meta.get("code")), deadline)
         _, reply = wire.read_raw(spare.reply_r, deadline, REPLY_LIMIT_BYTES + wire.MAX_HEADER_BYTES)
     except wire.WireError as e:
         if "exceeds the limit" in str(e):
@@ -218,6 +249,35 @@ def handle(
     return ({"ok": False, "error": error} if error else None), reply, (time.monotonic() - started) * 1000
 
 
+_COMPILED: OrderedDict[str, bytes] = OrderedDict()
+COMPILE_CACHE = 64
+
+
+def _precompiled_frame(code: object) -> bytes:
+    """The restricted-compiled code object for `code`, marshalled, from a small LRU cache.
+
+    Compiling is most of a warm call's fixed cost and `run_reward` sees the same code many times.
+    Only code that compiles cleanly is cached; a failure is left to the child to report.
+    """
+    if not isinstance(code, str) or len(code) > MAX_CODE_CHARS:
+        return wire.encode({})
+    key = hashlib.sha256(code.encode()).hexdigest()
+    data = _COMPILED.get(key)
+    if data is None:
+        try:
+            compiled, _ = compile_reward(code)
+        except (RecursionError, MemoryError, ValueError, SyntaxError):
+            compiled = None
+        if compiled is None:
+            return wire.encode({})
+        data = marshal.dumps(compiled)
+        _COMPILED[key] = data
+        if len(_COMPILED) > COMPILE_CACHE:
+            _COMPILED.popitem(last=False)
+    _COMPILED.move_to_end(key)
+    return wire.encode({}, {"marshal": np.frombuffer(data, dtype=np.uint8)})
+
+
 def _kill(pid: int) -> None:
     for target in (lambda: os.killpg(pid, signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
         try:
@@ -226,37 +286,83 @@ def _kill(pid: int) -> None:
             pass
 
 
-def _finish(spare: _Spare, pidns: bool) -> None:
-    """Kill and reap a used child (and, in a private pid namespace, anything it left behind)."""
-    if spare.pid:
-        _kill(spare.pid)
-        os.waitpid(spare.pid, 0)
-    spare.close()
-    if pidns:
-        _sweep_namespace()
+SPARES = 2
+
+
+class _Children:
+    """The spare children waiting for requests and the used ones still dying.
+
+    A used child is killed as soon as its reply is in, but reaped, swept after and replaced only
+    while no request waits, so back-to-back requests do not pay for teardown and fork.
+    """
+
+    def __init__(self, devnull: int, pidns: bool) -> None:
+        self.devnull, self.pidns = devnull, pidns
+        self.spares: list[_Spare] = []
+        self.dying: list[_Spare] = []
+        self.swept = True
+
+    def take(self) -> _Spare:
+        return self.spares.pop(0) if self.spares else _Spare(self.devnull)
+
+    def retire(self, child: _Spare) -> None:
+        if child.pid:
+            _kill(child.pid)
+        child.close()
+        self.dying.append(child)
+        self.swept = False
+
+    def housekeep(self, request_waiting: Callable[[float], bool]) -> None:
+        """Reap, sweep and refill spares until a request arrives or nothing is left to do."""
+        while True:
+            self.dying = [c for c in self.dying if c.pid and not _reaped(c.pid)]
+            if not self.dying and not self.swept:
+                if self.pidns:
+                    _sweep_namespace({c.pid for c in self.spares})
+                self.swept = True
+            if request_waiting(0.0):
+                return
+            if len(self.spares) < SPARES:
+                self.spares.append(_Spare(self.devnull))
+            elif self.dying:
+                request_waiting(0.002)
+            else:
+                return
+
+
+def _reaped(pid: int) -> bool:
+    try:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+    except ChildProcessError:
+        return True
+    return done == pid
 
 
 def main() -> int:
     _die_with_parent()
-    pidns = os.environ.get("CRWM_SANDBOX_PIDNS") == "1"
     _warm_up()
-    devnull = os.open(os.devnull, os.O_RDWR)
+    children = _Children(os.open(os.devnull, os.O_RDWR), os.environ.get("CRWM_SANDBOX_PIDNS") == "1")
     out = sys.stdout.fileno()
-    spare = _Spare(devnull)
+
+    def request_waiting(timeout: float) -> bool:
+        return bool(select.select([0], [], [], timeout)[0])
+
+    children.housekeep(request_waiting)
     wire.write_all(out, wire.encode({"ready": True, "pid": os.getpid(), "uid": os.getuid()}), None)
     while True:
+        children.housekeep(request_waiting)
         try:
             meta, frame = wire.read_raw(0, None)
         except wire.WireError:
             return 0  # the host closed our stdin or died: nothing left to serve
-        error, reply, _ = handle(spare, meta, frame)
+        child = children.take()
+        error, reply, _ = handle(child, meta, frame)
         try:
             wire.write_all(out, reply if reply is not None else wire.encode(error or {}), None)
         except wire.WireError:
             return 0
         finally:
-            _finish(spare, pidns)
-            spare = _Spare(devnull)
+            children.retire(child)
 
 
 if __name__ == "__main__":

@@ -61,7 +61,9 @@ class ValidationReport(BaseModel):
     ok: bool = Field(description="The code compiles, follows the reward contract and runs on batches.")
     errors: list[CodeIssue] = Field(default_factory=list)
     warnings: list[str] = Field(default_factory=list)
-    extracted: bool = Field(False, description="The code was taken out of a fenced block in the text given.")
+    extracted: bool = Field(
+        default=False, description="The code was taken out of a fenced block in the text given."
+    )
     takes_obs_dict: bool | None = None
     inputs_used: list[str] = Field(default_factory=list)
     inputs_unknown: list[str] = Field(
@@ -70,7 +72,9 @@ class ValidationReport(BaseModel):
     input_shapes: dict[str, list[int]] = Field(default_factory=dict)
     components_returned: list[str] = Field(default_factory=list)
     verdicts: list[ComponentVerdict] = Field(default_factory=list)
-    nonfinite: dict[str, Finite] = Field(default_factory=dict, description="Terms with NaN/inf on the samples.")
+    nonfinite: dict[str, Finite] = Field(
+        default_factory=dict, description="Terms with NaN/inf on the samples."
+    )
     deterministic: bool | None = None
     single_step_ok: bool | None = None
     torch_inputs: bool | None = None
@@ -117,8 +121,9 @@ def validate_reward_code(
     source, report.extracted = _source(code)
     tree, problems = parse_reward(source)
     if tree is None or problems:
-        report.errors = [CodeIssue(kind="compile", message=p.message, line=p.line, col=p.col, fix=p.fix)
-                         for p in problems]
+        report.errors = [
+            CodeIssue(kind="compile", message=p.message, line=p.line, col=p.col, fix=p.fix) for p in problems
+        ]
         report.timings_ms["total"] = _ms(started)
         return report
 
@@ -126,16 +131,21 @@ def validate_reward_code(
     report.takes_obs_dict = read.takes_dict
     report.inputs_used = list(read.names)
     if read.dynamic_keys:
-        report.warnings.append("the code reads obs with computed keys or passes obs on whole; "
-                               "inputs_used lists only the constant keys.")
+        report.warnings.append(
+            "the code reads obs with computed keys or passes obs on whole; "
+            "inputs_used lists only the constant keys."
+        )
     if space is not None:
         report.inputs_unknown = [n for n in read.names if n not in space]
         for name in report.inputs_unknown:
-            report.errors.append(CodeIssue(
-                kind="contract", message=f"the code reads {name!r}, which the observation space does not have",
-                line=(read.lines.get(name) or [None])[0],
-                fix=f"Use only these observations: {', '.join(sorted(space))}.",
-            ))
+            report.errors.append(
+                CodeIssue(
+                    kind="contract",
+                    message=f"the code reads {name!r}, which the observation space does not have",
+                    line=next(iter(read.lines.get(name, [])), None),
+                    fix=f"Use only these observations: {', '.join(sorted(space))}.",
+                )
+            )
 
     obs = _samples(read.names, space, sample_inputs, batch, report)
     pool = load_pool()
@@ -146,20 +156,28 @@ def validate_reward_code(
     try:
         meta, _ = box.request(
             {"op": "validate", "code": source, "targets": targets, "n_perturbations": int(n_perturbations)},
-            arrays, timeout_s,
+            arrays,
+            timeout_s,
         )
     except CRWMError as e:
-        report.errors.append(CodeIssue(kind="sandbox", message=str(e), fix="Retry; if it persists, simplify the code."))
+        report.errors.append(
+            CodeIssue(kind="sandbox", message=str(e), fix="Retry; if it persists, simplify the code.")
+        )
         report.timings_ms["total"] = _ms(started)
         return report
     report.isolation, report.isolation_note = box.isolation, box.isolation_note
     report.timings_ms["worker"] = float(meta.get("worker_ms", 0.0))
     if not meta.get("ok"):
         error = meta.get("error", {})
-        report.errors.append(CodeIssue(
-            kind=error.get("kind", "runtime"), message=describe_error(error), line=error.get("line"),
-            col=error.get("col"), fix=error.get("fix", ""),
-        ))
+        report.errors.append(
+            CodeIssue(
+                kind=error.get("kind", "runtime"),
+                message=describe_error(error),
+                line=error.get("line"),
+                col=error.get("col"),
+                fix=error.get("fix", ""),
+            )
+        )
         report.timings_ms["total"] = _ms(started)
         return report
 
@@ -169,21 +187,34 @@ def validate_reward_code(
     report.single_step_ok = meta["single_step_ok"]
     report.warnings += meta["warnings"]
     if not report.deterministic:
-        report.warnings.append("two calls on the same inputs gave different totals; the reward is not deterministic.")
+        report.warnings.append(
+            "two calls on the same inputs gave different totals; the reward is not deterministic."
+        )
     if not report.single_step_ok:
-        e = meta["single_step_error"] or {}
-        report.errors.append(CodeIssue(
-            kind="contract", message=f"the reward fails on a single step (batch of 1): {e.get('message', '')}",
-            line=e.get("line"), fix="Do not index a fixed batch size or squeeze the batch dimension away.",
-        ))
+        failure = meta["single_step_error"] or {}
+        report.errors.append(
+            CodeIssue(
+                kind="contract",
+                message=f"the reward fails on a single step (batch of 1): {failure.get('message', '')}",
+                line=failure.get("line"),
+                fix="Do not index a fixed batch size or squeeze the batch dimension away.",
+            )
+        )
     finite = {"total": meta["total"], **meta["components"]}
     report.nonfinite = {k: Finite(**v) for k, v in finite.items() if v["nan"] or v["inf"]}
     if report.nonfinite:
         report.warnings.append("NaN or inf on the sample inputs in: " + ", ".join(report.nonfinite))
     report.timings_ms |= {k[:-3] if k.endswith("_ms") else k: float(v) for k, v in meta["timings"].items()}
     report.verdicts = [
-        _verdict(name, plan[name], meta["static"].get(name), meta["dynamic"].get(name), report.components_returned,
-                 pool, read.lines)
+        _verdict(
+            name,
+            plan[name],
+            meta["static"].get(name),
+            meta["dynamic"].get(name),
+            report.components_returned,
+            pool,
+            read.lines,
+        )
         for name in dict.fromkeys(spurious or [])
     ]
     report.ok = not report.errors
@@ -221,7 +252,9 @@ def _samples(
     return sample_inputs(shapes, batch)
 
 
-def carriers(component: str, keys: list[str], pool: Pool, spec: TaskSpec | None) -> tuple[str | None, list[str]]:
+def carriers(
+    component: str, keys: list[str], pool: Pool, spec: TaskSpec | None
+) -> tuple[str | None, list[str]]:
     """The pool component a spurious name maps to, and the observation keys that carry it."""
     mapped = _normalized(component)
     names = {component} | ({mapped} if mapped else set())
@@ -252,34 +285,55 @@ def _verdict(
 ) -> ComponentVerdict:
     mapped, inputs = plan
     terms = [k for k in returned if k == name or (mapped and _normalized(k) == mapped)]
-    base = {"component": name, "pool_component": mapped, "inputs": inputs, "terms": terms}
-    if not inputs:
-        carried = f"the returned term(s) {terms} name it, but" if terms else "nothing in this reward names it and"
+
+    def verdict(
+        verdict: Verdict, static: str, dynamic: str, why: str, lines: list[int] | None = None
+    ) -> ComponentVerdict:
         return ComponentVerdict(
-            **base, verdict="unknown", static="unknown", dynamic="not_run",
-            why=f"{carried} no observation carries it, so no input can be perturbed; "
+            component=name,
+            pool_component=mapped,
+            inputs=inputs,
+            terms=terms,
+            verdict=verdict,
+            static=static,
+            dynamic=dynamic,
+            lines=lines or [],
+            why=why,
+        )
+
+    if not inputs:
+        carried = (
+            f"the returned term(s) {terms} name it, but" if terms else "nothing in this reward names it and"
+        )
+        return verdict(
+            "unknown",
+            "unknown",
+            "not_run",
+            f"{carried} no observation carries it, so no input can be perturbed; "
             "pass an observation_space or task whose keys include it.",
         )
     s = static or {"verdict": "unknown", "reason": "no static result", "lines": []}
     d = dynamic or {"verdict": "not_run", "reason": "no dynamic result"}
     read_lines = sorted({ln for i in inputs for ln in lines.get(i, [])})
     if s["verdict"] == "depends" or d["verdict"] == "changed":
-        why = []
+        found = []
         if s["verdict"] == "depends":
-            why.append(f"static: {s['reason']}")
+            found.append(f"static: {s['reason']}")
         if d["verdict"] == "changed":
-            why.append(f"perturbing {', '.join(inputs)} by scale {d.get('scale', 0):.3g} changed the total"
-                       + (f" ({d['reason']})" if d.get("reason") else ""))
-        return ComponentVerdict(**base, verdict="present", static=s["verdict"], dynamic=d["verdict"],
-                                lines=s.get("lines") or read_lines, why="; ".join(why))
+            found.append(
+                f"perturbing {', '.join(inputs)} by scale {d.get('scale', 0):.3g} changed the total"
+                + (f" ({d['reason']})" if d.get("reason") else "")
+            )
+        return verdict("present", s["verdict"], d["verdict"], "; ".join(found), s.get("lines") or read_lines)
     if s["verdict"] == "independent" and d["verdict"] == "identical":
-        return ComponentVerdict(**base, verdict="pruned", static="independent", dynamic="identical",
-                                why=f"{s['reason']}; the total stayed bit-identical over {d.get('runs', 0)} "
-                                "perturbations from 1e-3 to 1e4")
+        proof = f"{s['reason']}; the total stayed bit-identical over {d.get('runs', 0)} perturbations"
+        return verdict("pruned", "independent", "identical", proof + " from 1e-3 to 1e4")
     reason = s.get("reason") if s["verdict"] != "independent" else d.get("reason", "")
-    return ComponentVerdict(**base, verdict="unknown", static=s["verdict"], dynamic=d["verdict"], lines=read_lines,
-                            why=f"the total did not change under perturbation, but the static proof failed: {reason}"
-                            if d["verdict"] == "identical" else str(reason))
+    if d["verdict"] == "identical":
+        why: str = f"the total did not change under perturbation, but the static proof failed: {reason}"
+    else:
+        why = str(reason)
+    return verdict("unknown", s["verdict"], d["verdict"], why, read_lines)
 
 
 @lru_cache(maxsize=4096)
