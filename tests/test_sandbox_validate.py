@@ -118,10 +118,16 @@ def test_branches_fail_closed_to_unknown() -> None:
     assert "For statement" in v.why
 
 
-def test_spurious_name_without_any_carrier_is_unknown_with_why() -> None:
+def test_zero_weighted_term_without_an_observation_is_pruned_through_the_term() -> None:
     report = validate_reward_code(EUREKA, spurious=["object_velocity"], task="FetchPush-v4")
     (v,) = report.verdicts
-    assert v.verdict == "unknown" and v.terms == ["object_velocity"] and "no observation carries it" in v.why
+    assert v.verdict == "pruned" and v.inputs == [] and v.terms == ["object_velocity"]
+
+
+def test_spurious_name_without_any_carrier_is_unknown_with_why() -> None:
+    report = validate_reward_code(DERIVED, spurious=["object_angular_velocity"], task="FetchPush-v4")
+    (v,) = report.verdicts
+    assert v.verdict == "unknown" and v.terms == [] and "no observation carries it" in v.why
 
 
 def test_without_observation_space_shapes_come_from_the_pool() -> None:
@@ -204,3 +210,31 @@ def test_cli_validate_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["validate", str(bad), "--task", "FetchPush-v4", "--spurious", "object_velp"]) == 1
     assert "present" in capsys.readouterr().out
     assert cli_main(["validate", str(tmp_path / "missing.py")]) == 2
+
+
+# The spurious component has no observation of its own; the components dict names it.
+DERIVED = """
+import torch
+
+def compute_reward(grip_pos, object_pos, goal_pos):
+    d_goal = torch.norm(object_pos - goal_pos, dim=-1)
+    hand_object_distance = torch.norm(grip_pos - object_pos, dim=-1)
+    total = -d_goal - 0.0 * hand_object_distance
+    comps = {"object_goal_distance": d_goal}
+    comps["hand_object_distance"] = hand_object_distance
+    return total, comps
+"""
+
+
+def test_derived_component_is_checked_through_its_returned_term() -> None:
+    report = validate_reward_code(DERIVED, spurious=["hand_object_distance"], task="FetchPush-v4")
+    (v,) = report.verdicts
+    assert v.verdict == "pruned" and v.inputs == [] and v.terms == ["hand_object_distance"]
+    assert v.static == "independent" and v.dynamic == "identical"
+
+
+def test_derived_component_behind_a_threshold_is_present() -> None:
+    code = DERIVED.replace("- 0.0 * hand_object_distance", "- 0.2 * (hand_object_distance > 0.5).float()")
+    report = validate_reward_code(code, spurious=["hand_object_distance"], task="FetchPush-v4")
+    (v,) = report.verdicts
+    assert v.verdict == "present" and v.static == "depends" and v.dynamic == "changed" and v.lines == [6]

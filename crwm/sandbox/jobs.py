@@ -20,6 +20,7 @@ from crwm.sandbox import prune
 from crwm.sandbox.contract import CodeProblem, check_output, inputs_read
 from crwm.sandbox.namespace import SandboxViolation
 from crwm.sandbox.restricted import FILENAME, compile_reward, reward_globals
+from crwm.sandbox.terms import PERTURB, TermSite, instrument, term_sites
 from crwm.sandbox.wire import OBS_PREFIX
 from crwm.task import REWARD_FUNCTION, call_reward
 
@@ -64,7 +65,7 @@ class RewardFailure(Exception):
 PRECOMPILED: dict[str, Any] = {}
 
 
-def load(code: str) -> tuple[Callable[..., Any], bool]:
+def load(code: str, extra_globals: dict[str, Any] | None = None) -> tuple[Callable[..., Any], bool]:
     """Compile restricted and run the module level; returns compute_reward and whether it uses torch."""
     compiled = PRECOMPILED.pop(code, None)
     problems: list[CodeProblem] = []
@@ -73,7 +74,7 @@ def load(code: str) -> tuple[Callable[..., Any], bool]:
     if compiled is None:
         p = problems[0]
         raise RewardFailure("compile", "; ".join(q.message for q in problems), p.line, p.col, p.fix)
-    namespace = reward_globals()
+    namespace = reward_globals() | (extra_globals or {})
     guarded(lambda: exec(compiled, namespace), "running the module level")
     fn = namespace.get(REWARD_FUNCTION)
     if not callable(fn):
@@ -198,7 +199,19 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
     t0 = time.perf_counter()
     tree = ast.parse(meta["code"])
     targets: dict[str, list[str]] = meta.get("targets", {})
-    static = prune.static_dependence(tree, inputs_read(tree), targets)
+    sites = term_sites(tree)
+    term_groups = {
+        component: [sites[k] for k in keys if k in sites]
+        for component, keys in meta.get("term_targets", {}).items()
+        if component not in targets
+    }
+    located = {c: group for c, group in term_groups.items() if group}
+    static = prune.static_dependence(tree, inputs_read(tree), targets, located)
+    for component, group in term_groups.items():
+        if not group:
+            static[component] = prune.StaticResult(
+                "unknown", "its returned term is not defined by a top-level assignment"
+            )
     timings["static_ms"] = _ms(t0)
 
     t0 = time.perf_counter()
@@ -225,6 +238,10 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
                 result.update(verdict="changed", scale=scale, max_abs_diff=float(diff.max()))
                 break
         dynamic[component] = result
+    dynamic |= _perturb_terms(meta["code"], tree, located, obs, torch_inputs, grid)
+    for component, group in term_groups.items():
+        if not group:
+            dynamic[component] = {"verdict": "not_run", "reason": "the term could not be located in the code"}
     timings["dynamic_ms"] = _ms(t0)
 
     return {
@@ -242,6 +259,59 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
         "dynamic": dynamic,
         "timings": timings,
     }
+
+
+def _perturb_terms(
+    code: str,
+    tree: ast.Module,
+    groups: dict[str, list[TermSite]],
+    obs: Mapping[str, np.ndarray],
+    torch_inputs: bool,
+    grid: np.ndarray,
+) -> dict[str, dict[str, Any]]:
+    """Add noise to each returned term where it is defined; the total must stay bit-identical."""
+    if not groups:
+        return {}
+    state: dict[str, Any] = {"key": None, "scale": 0.0, "rng": np.random.default_rng(0)}
+
+    def perturb(value: Any, key: str) -> Any:
+        if key != state["key"]:
+            return value
+        shape = tuple(getattr(value, "shape", ()))
+        noise = state["scale"] * state["rng"].standard_normal(shape)
+        if hasattr(value, "detach"):
+            import torch
+
+            return value + torch.from_numpy(noise).to(value.dtype)
+        return np.asarray(value, dtype=np.float64) + noise
+
+    instrumented = instrument(tree, [site for group in groups.values() for site in group])
+    fn, _ = load(instrumented, {PERTURB: perturb})
+    base, _, _ = call(fn, obs, torch_inputs)
+    out: dict[str, dict[str, Any]] = {}
+    for i, (component, group) in enumerate(groups.items()):
+        result: dict[str, Any] = {"verdict": "identical", "runs": 0, "terms": [s.key for s in group]}
+        state["rng"] = np.random.default_rng(2000 + i)
+        for scale in grid:
+            state["scale"] = float(scale)
+            for site in group:
+                state["key"] = site.key
+                result["runs"] += 1
+                try:
+                    moved, _, _ = call(fn, obs, torch_inputs)
+                except RewardFailure as e:
+                    result.update(
+                        verdict="changed", scale=float(scale), reason=f"the reward failed: {e.message}"
+                    )
+                    break
+                if not prune.identical(moved, base):
+                    result.update(verdict="changed", scale=float(scale))
+                    break
+            state["key"] = None
+            if result["verdict"] == "changed":
+                break
+        out[component] = result
+    return out
 
 
 def _ms(t0: float) -> float:

@@ -22,6 +22,7 @@ import numpy as np
 import sympy as sp
 
 from crwm.sandbox.contract import InputsRead
+from crwm.sandbox.terms import TermSite, node_span
 
 MAX_INLINE_DEPTH = 8
 # Functions whose result depends on their array argument's shape, dtype or device only.
@@ -113,8 +114,11 @@ _BINOPS: dict[type, Callable[[Any, Any], Any]] = {
 class _Interpreter:
     """Symbolic execution of straight-line reward code."""
 
-    def __init__(self, tree: ast.Module, takes_dict: bool) -> None:
+    def __init__(self, tree: ast.Module, takes_dict: bool, terms: list[TermSite] | None = None) -> None:
         self.takes_dict = takes_dict
+        # Returned terms under test stand for themselves: an opaque symbol where they are defined.
+        self.opaque_bindings = {t.at: t for t in terms or [] if t.kind == "binding"}
+        self.opaque_values = {t.at: t.symbol() for t in terms or [] if t.kind == "value"}
         self.globals: dict[str, Any] = {}
         self.helpers: dict[str, ast.FunctionDef] = {}
         for node in tree.body:
@@ -195,6 +199,7 @@ class _Interpreter:
             value = self.expr(node.value, env, depth)
             for target in node.targets:
                 self.assign(target, value, node.value, env, aliases, depth)
+            self._opaque_binding(node, env)
             return
         if isinstance(node, ast.AugAssign):
             op = _BINOPS.get(type(node.op))
@@ -206,6 +211,7 @@ class _Interpreter:
                 # numpy/torch `x += v` updates x in place: every name sharing x sees it.
                 self._check_unshared(node.target.id, aliases, node)
             self.assign(node.target, value, None, env, aliases, depth)
+            self._opaque_binding(node, env)
             return
         kind = type(node).__name__
         raise Unproven(f"{kind} statement (branches, loops and nested definitions are not followed)", node)
@@ -294,7 +300,14 @@ class _Interpreter:
             return sp.Symbol(f"index:{ast.unparse(node)}")
         raise Unproven(f"computed index [{ast.unparse(node)}]", node)
 
+    def _opaque_binding(self, node: ast.stmt, env: dict[str, Any]) -> None:
+        site = self.opaque_bindings.get(node_span(node))
+        if site is not None and site.name is not None:
+            env[site.name] = sp.Symbol(site.symbol())
+
     def expr(self, node: ast.expr, env: dict[str, Any], depth: int) -> Any:
+        if self.opaque_values and node_span(node) in self.opaque_values:
+            return sp.Symbol(self.opaque_values[node_span(node)])
         if isinstance(node, ast.Constant):
             return _const(node.value, node)
         if isinstance(node, ast.Name):
@@ -517,11 +530,17 @@ def obs_key_of(node: ast.AST, call: ast.AST | None = None) -> str | None:
 
 
 def static_dependence(
-    tree: ast.Module, inputs: InputsRead, targets: Mapping[str, list[str]]
+    tree: ast.Module,
+    inputs: InputsRead,
+    targets: Mapping[str, list[str]],
+    terms: Mapping[str, list[TermSite]] | None = None,
 ) -> dict[str, StaticResult]:
-    """Per component: does the returned total depend on any of its input names (statically)?"""
+    """Per component: does the returned total depend on any of its input names, or its returned terms?"""
     out: dict[str, StaticResult] = {}
     pending: dict[str, list[str]] = {}
+    sites = [site for group in (terms or {}).values() for site in group]
+    for component, group in (terms or {}).items():
+        pending[component] = [site.symbol() for site in group]
     for component, names in targets.items():
         read = [n for n in names if inputs.lines.get(n)]
         if not read and not inputs.dynamic_keys:
@@ -531,7 +550,7 @@ def static_dependence(
     if not pending:
         return out
     try:
-        free = {str(s) for s in _free_symbols(_Interpreter(tree, inputs.takes_dict).run())}
+        free = {str(s) for s in _free_symbols(_Interpreter(tree, inputs.takes_dict, sites).run())}
     except Unproven as e:
         at = f" (line {e.line})" if e.line else ""
         for component in pending:
@@ -547,6 +566,7 @@ def static_dependence(
         hit = [n for n in names if n in free]
         if hit:
             lines = sorted({ln for n in hit for ln in inputs.lines.get(n, [])})
+            lines += [s.at[0] for s in sites if s.symbol() in hit]
             out[component] = StaticResult("depends", f"the total is a function of {', '.join(hit)}", lines)
         else:
             out[component] = StaticResult(

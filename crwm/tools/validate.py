@@ -21,6 +21,7 @@ from crwm.pool import Pool, load_pool
 from crwm.sandbox import Sandbox, default_sandbox, extract_reward_code
 from crwm.sandbox.contract import inputs_read, parse_reward, sample_inputs, sample_shapes
 from crwm.sandbox.host import describe_error, observation_arrays
+from crwm.sandbox.terms import term_sites
 from crwm.task import TaskSpec, get_task, parse_observation_space
 
 Verdict = Literal["pruned", "present", "unknown"]
@@ -150,12 +151,25 @@ def validate_reward_code(
     obs = _samples(read.names, space, sample_inputs, batch, report)
     pool = load_pool()
     targets, plan = _targets(spurious or [], list(obs), pool, spec)
+    # A spurious component no observation carries is checked through the returned term that names it.
+    sites = term_sites(tree)
+    term_targets = {
+        name: keys
+        for name, (mapped, inputs) in plan.items()
+        if not inputs and (keys := [k for k in sites if k == name or (mapped and _normalized(k) == mapped)])
+    }
 
     box = sandbox or default_sandbox()
     arrays = observation_arrays(obs)
     try:
         meta, _ = box.request(
-            {"op": "validate", "code": source, "targets": targets, "n_perturbations": int(n_perturbations)},
+            {
+                "op": "validate",
+                "code": source,
+                "targets": targets,
+                "term_targets": term_targets,
+                "n_perturbations": int(n_perturbations),
+            },
             arrays,
             timeout_s,
         )
@@ -301,16 +315,19 @@ def _verdict(
             why=why,
         )
 
-    if not inputs:
+    checked_terms = (dynamic or {}).get("terms") or []
+    if not inputs and not checked_terms:
         carried = (
-            f"the returned term(s) {terms} name it, but" if terms else "nothing in this reward names it and"
+            f"the returned term(s) {terms} name it, but not at a plain top-level assignment, and"
+            if terms
+            else "nothing in this reward names it and"
         )
         return verdict(
             "unknown",
             "unknown",
             "not_run",
-            f"{carried} no observation carries it, so no input can be perturbed; "
-            "pass an observation_space or task whose keys include it.",
+            f"{carried} no observation carries it, so nothing can be perturbed; "
+            "return it as a named term or pass an observation_space whose keys include it.",
         )
     s = static or {"verdict": "unknown", "reason": "no static result", "lines": []}
     d = dynamic or {"verdict": "not_run", "reason": "no dynamic result"}
@@ -320,8 +337,9 @@ def _verdict(
         if s["verdict"] == "depends":
             found.append(f"static: {s['reason']}")
         if d["verdict"] == "changed":
+            moved = ", ".join(inputs or [f"term {t!r}" for t in checked_terms])
             found.append(
-                f"perturbing {', '.join(inputs)} by scale {d.get('scale', 0):.3g} changed the total"
+                f"perturbing {moved} by scale {d.get('scale', 0):.3g} changed the total"
                 + (f" ({d['reason']})" if d.get("reason") else "")
             )
         return verdict("present", s["verdict"], d["verdict"], "; ".join(found), s.get("lines") or read_lines)
