@@ -241,3 +241,64 @@ def test_child_limits_block_fork_files_and_memory(tmp_path: Path) -> None:
     assert out[1] != "allowed" and not probe.exists(), "opening a new file must fail (RLIMIT_NOFILE)"
     assert out[2] != "allowed", "writing to a file must fail (RLIMIT_FSIZE=0)"
     assert out[3] == "MemoryError", "allocating past the address-space limit must fail"
+
+
+def test_concurrent_calls_from_threads_do_not_cross() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(seed: int) -> bool:
+        obs = batch(50 + seed, seed=seed)
+        out = run_reward(NUMPY_REWARD, obs)
+        expected = np.exp(-np.linalg.norm(obs["object_pos"] - obs["goal_pos"], axis=-1) / 0.1)
+        return out.total.shape == (50 + seed,) and bool(np.array_equal(out.total, expected))
+
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        assert all(pool.map(one, range(24)))
+
+
+def test_a_forked_host_gets_its_own_worker_and_leaves_the_parents_alone() -> None:
+    sandbox = default_sandbox()
+    run_reward(NUMPY_REWARD, batch(2))
+    parent_worker = sandbox.worker_pid
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            ok = sandbox.worker_pid is None and run_reward(NUMPY_REWARD, batch(3)).total.shape == (3,)
+            os.write(w, b"1" if ok else b"0")
+        finally:
+            sandbox.close()
+            os._exit(0)
+    os.waitpid(pid, 0)
+    assert os.read(r, 1) == b"1"
+    os.close(r)
+    os.close(w)
+    assert sandbox.worker_pid == parent_worker
+    assert run_reward(NUMPY_REWARD, batch(2)).total.shape == (2,)
+
+
+@pytest.mark.parametrize("bwrap", [None, False], ids=["default", "rlimits-only"])
+def test_worker_dies_with_a_killed_host(bwrap: bool | None) -> None:
+    import subprocess
+    import sys
+
+    script = (
+        "import os, sys, numpy as np\n"
+        "from crwm.sandbox import Sandbox\n"
+        f"sb = Sandbox(bwrap={bwrap})\n"
+        "sb.run('def compute_reward(a):\\n    return a[:, 0], {}\\n', {'a': np.ones((2, 1))})\n"
+        "print(sb.worker_pid, flush=True)\n"
+        "os.kill(os.getpid(), 9)\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120
+    )
+    worker = int(proc.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    alive = (
+        Path(f"/proc/{worker}").exists() and "Z" not in Path(f"/proc/{worker}/stat").read_text().split()[2]
+    )
+    assert not alive, "the worker outlived its host"

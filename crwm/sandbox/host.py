@@ -40,7 +40,6 @@ BWRAP_ARGS = (
     "--tmpfs",
     "/tmp",
     "--unshare-all",
-    "--die-with-parent",
     "--new-session",
     "--cap-drop",
     "ALL",
@@ -332,3 +331,19 @@ def run_reward(code: str, observations: Mapping[str, Any], timeout_s: float = 10
 def _close_all() -> None:
     for sandbox in list(_LIVE):
         sandbox.close()
+
+
+def _forget_after_fork() -> None:
+    """In a forked copy of the host (multiprocessing, vector envs) the workers belong to the parent.
+
+    The copy must neither talk on the parent's pipes nor kill the parent's workers at exit, and a
+    lock held by another thread at fork time would never be released: start clean.
+    """
+    global _default_lock
+    _default_lock = threading.Lock()
+    for sandbox in list(_LIVE):
+        sandbox._lock = threading.Lock()
+        sandbox._worker = None
+
+
+os.register_at_fork(after_in_child=_forget_after_fork)

@@ -339,7 +339,8 @@ def _reaped(pid: int) -> bool:
 
 
 def main() -> int:
-    _die_with_parent()
+    # No parent-death signal here: it fires when the *thread* that started us exits, and hosts start
+    # workers from pool threads. The host's death closes our stdin instead, which ends the loop below.
     _warm_up()
     children = _Children(os.open(os.devnull, os.O_RDWR), os.environ.get("CRWM_SANDBOX_PIDNS") == "1")
     out = sys.stdout.fileno()
