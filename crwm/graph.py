@@ -118,9 +118,7 @@ class CausalGraph:
         for i, j in zip(*np.nonzero(self.active), strict=True):
             if keep is not None and (i not in keep or j not in keep):
                 continue
-            out.append(
-                Edge(a.variables[j], a.variables[i], float(es[i, j] / top), int(np.sign(M[i, j]) or 1))
-            )
+            out.append(Edge(a.variables[j], a.variables[i], float(es[i, j] / top), int(np.sign(M[i, j]) or 1)))
         return sorted(out, key=lambda e: (-e.weight, e.source, e.target))
 
     def is_valid(self, variable: str) -> bool:

@@ -151,9 +151,7 @@ def normalize_name(name: str, pool: Pool | None = None) -> Mapping:
     )
 
 
-def _match_rule(
-    tokens: Counter[str], substituted: bool, pool: Pool, scale: float = 1.0
-) -> tuple[float, str] | None:
+def _match_rule(tokens: Counter[str], substituted: bool, pool: Pool, scale: float = 1.0) -> tuple[float, str] | None:
     """Best pool component whose token multiset covers `tokens`, leaving only implicit tokens unsaid."""
     best: tuple[float, str] | None = None
     for comp in pool.components:
