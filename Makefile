@@ -26,6 +26,7 @@ demo: $(VENV)/.demo
 
 test: $(VENV)/.dev
 	$(VENV)/bin/ruff check crwm tests bench
+	$(VENV)/bin/mypy crwm/errors.py crwm/pool.py crwm/normalize.py crwm/task.py crwm/dataset.py crwm/artifact.py crwm/graph.py crwm/export.py crwm/prompts crwm/tools
 	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo 'pytest collected no tests' >&2; exit 1; fi; exit $$rc
 
 bench: $(VENV)/.dev

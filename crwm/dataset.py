@@ -113,7 +113,7 @@ def make_macro_table(
     n = len(task)
 
     def full(v: float | Sequence[float]) -> np.ndarray:
-        return np.full(n, float(v)) if np.isscalar(v) else np.asarray(v, dtype=np.float64)
+        return np.full(n, v, dtype=np.float64) if np.isscalar(v) else np.asarray(v, dtype=np.float64)
 
     cols: dict[str, pa.Array] = {
         "task": pa.array(task, pa.string()),

@@ -145,14 +145,13 @@ class CausalGraph:
         start = [self.index[c] for c in components if c in self.index]
         down = np.zeros(n, bool)  # reachable from some component
         frontier = list(start)
-        for i in start:
-            down[i] = True
+        down[start] = True
         while frontier:
             j = frontier.pop()
-            for i in np.flatnonzero(self.active[:, j]):  # j -> i
-                if not down[i]:
-                    down[i] = True
-                    frontier.append(int(i))
+            for k in np.flatnonzero(self.active[:, j]):  # j -> k
+                if not down[k]:
+                    down[k] = True
+                    frontier.append(int(k))
         on_path = down & self._reach
         keep = set(np.flatnonzero(on_path)) | set(start)
         if start:
