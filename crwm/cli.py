@@ -15,6 +15,7 @@ from crwm.errors import CRWMError
 COMMANDS = (
     "crwm.commands.components",
     "crwm.commands.graph",
+    "crwm.commands.distill",
 )
 
 

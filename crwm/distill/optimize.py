@@ -114,7 +114,7 @@ def standardize(tr: Transitions) -> LaggedData:
 
 
 def lag_scale(data: LaggedData) -> float:
-    """A typical edge magnitude of an unregularized lag fit: median |OLS coefficient| above the 2-means cut."""
+    """A typical edge magnitude of an unregularized lag fit: median |OLS coefficient| above 2-means."""
     from crwm.graph import two_means_threshold
 
     B = ols_var(data)

@@ -1,0 +1,1 @@
+"""Importers that turn other projects' data formats into crwm tables."""
