@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 from pathlib import Path
 
@@ -109,13 +110,18 @@ def run(args: argparse.Namespace) -> int:
     ckpt = out.with_name(out.name + ".ckpt")
     if args.fresh and ckpt.exists():
         ckpt.unlink()
-    synthetic = args.synthetic or (data / TRUTH_FILE).is_file()
+    truth = data / TRUTH_FILE
+    synthetic = args.synthetic or truth.is_file()
+    command = _command(args)
+    if truth.is_file():
+        made_by = json.loads(truth.read_text()).get("command")
+        command = f"{made_by} && {command}" if made_by else command
     tasks = sorted(set(dataset.steps.column("task").to_pylist()))
     provenance = Provenance(
         kind="synthetic" if synthetic else "collected",
         tasks=tasks,
         dataset_sha256=dataset.sha256,
-        command=_command(args),
+        command=command,
     )
     with Progress(
         TextColumn("distill"),

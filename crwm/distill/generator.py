@@ -15,14 +15,16 @@ and its fitness is the run's mean score, so a prior provider can be benchmarked 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import pyarrow as pa
 
-from crwm.dataset import make_macro_table, make_step_table
+from crwm.dataset import make_macro_table, make_step_table, write_table
 from crwm.errors import InputError
 
 Regime = Literal["flip", "gate", "none"]
@@ -338,3 +340,24 @@ def macro_table(
         fitness=rows["fitness"],
         summaries=summaries,
     )
+
+
+def write_dataset(syn: Synthetic, folder: str | Path, command: str = "") -> Path:
+    """Write steps.parquet, macro.parquet and truth.json (the ground truth; it marks the data synthetic)."""
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    write_table(syn.steps, out / "steps.parquet")
+    write_table(syn.macro, out / "macro.parquet")
+    gt = syn.truth
+    truth = {
+        "variables": gt.variables,
+        "M_inv": gt.M_inv.tolist(),
+        "transient": gt.transient.tolist(),
+        "regime": gt.regime,
+        "tasks": gt.tasks,
+        "valid": gt.valid,
+        "spurious": gt.spurious,
+        "command": command,
+    }
+    (out / "truth.json").write_text(json.dumps(truth, indent=1))
+    return out
