@@ -17,6 +17,7 @@ COMMANDS = (
     "crwm.commands.components",
     "crwm.commands.graph",
     "crwm.commands.validate",
+    "crwm.commands.distill",
 )
 
 
