@@ -12,7 +12,9 @@ from rich.markup import escape
 from crwm import __version__
 from crwm.errors import CRWMError
 
-# Each module defines `register(subparsers)`, which adds its parser and sets `func(args) -> int`.
+# Each module defines `register(subparsers)`, which adds a parser named after the module and sets
+# `func(args) -> int`. Only the module of the command being run is imported, so that `crwm components`
+# does not pay for torch.
 COMMANDS = (
     "crwm.commands.components",
     "crwm.commands.graph",
@@ -21,19 +23,21 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="crwm", description="Causal Reward World Models: zero-shot reward design with a causal graph."
     )
     parser.add_argument("--version", action="version", version=f"crwm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMANDS:
+    args = sys.argv[1:] if argv is None else argv
+    chosen = [m for m in COMMANDS if m.rsplit(".", 1)[1] in args[:1]]
+    for name in chosen or COMMANDS:
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except CRWMError as e:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-import argparse
 
 from crwm.commands import validate as validate_command
 from crwm.errors import InputError
