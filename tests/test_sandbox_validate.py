@@ -95,9 +95,7 @@ def test_eureka_style_prunes_the_zero_weighted_term() -> None:
 
 
 def test_text2reward_style_obs_dict_and_absent_spurious_input() -> None:
-    report = validate_reward_code(
-        TEXT2REWARD, spurious=["object_velp", "hand_position"], task="FetchPickAndPlace-v4"
-    )
+    report = validate_reward_code(TEXT2REWARD, spurious=["object_velp", "hand_position"], task="FetchPickAndPlace-v4")
     assert report.ok, report.errors
     assert report.takes_obs_dict and set(report.inputs_used) == {"grip_pos", "object_pos", "goal_pos"}
     assert verdicts(report) == {"object_velp": "pruned", "hand_position": "present"}
@@ -146,11 +144,7 @@ def test_unknown_observation_is_a_contract_error() -> None:
     code = "def compute_reward(grip_pos, door_angle):\n    return -grip_pos.sum(-1) + door_angle[:, 0], {}\n"
     report = validate_reward_code(code, task="FetchReach-v4")
     assert not report.ok and report.inputs_unknown == ["door_angle"]
-    assert (
-        report.errors[0].kind == "contract"
-        and report.errors[0].line == 2
-        and "grip_pos" in report.errors[0].fix
-    )
+    assert report.errors[0].kind == "contract" and report.errors[0].line == 2 and "grip_pos" in report.errors[0].fix
 
 
 def test_syntax_error_reports_line_and_column_without_running() -> None:
@@ -210,6 +204,26 @@ def test_cli_validate_writes_json(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["validate", str(bad), "--task", "FetchPush-v4", "--spurious", "object_velp"]) == 1
     assert "present" in capsys.readouterr().out
     assert cli_main(["validate", str(tmp_path / "missing.py")]) == 2
+
+
+def test_cli_takes_spurious_components_from_a_graph(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from crwm.artifact import CRWMArtifact, Provenance
+
+    # object_goal_distance -> score is the only edge: hand_object_distance and object_velocity are spurious
+    variables = ["object_goal_distance", "hand_object_distance", "object_velocity", "score"]
+    M = np.zeros((4, 4))
+    M[3, 0] = 1.0
+    graph = tmp_path / "crwm.json"
+    CRWMArtifact.from_matrices(M, variables, Provenance(kind="collected")).save(graph)
+    path = tmp_path / "reward.py"
+    path.write_text(DERIVED)
+    rc = cli_main(["validate", str(path), "--graph", str(graph), "--task", "FetchPush-v4", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert {v["component"]: v["verdict"] for v in out["verdicts"]} == {
+        "hand_object_distance": "pruned",
+        "object_velocity": "unknown",
+    }
 
 
 # The spurious component has no observation of its own; the components dict names it.

@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from rich.console import Console
-from rich.table import Table
 
 from crwm.errors import InputError
 from crwm.tools.validate import ValidationReport, validate_reward_code
@@ -21,10 +20,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "pruned / present / unknown verdict for every spurious component.",
     )
     p.add_argument("reward", type=Path, help="Python file (or saved LLM reply) defining compute_reward")
+    p.add_argument("--task", help="registered task id: gives the observation space and the components to classify")
     p.add_argument(
-        "--task", help="registered task id: gives the observation space and the components to classify"
+        "--graph",
+        type=Path,
+        help="CRWM artifact JSON whose spurious components are checked (default with --task and no "
+        "--spurious: the packaged default artifact)",
     )
-    p.add_argument("--graph", type=Path, help="CRWM artifact JSON; its spurious components are checked")
     p.add_argument(
         "--spurious",
         nargs="+",
@@ -37,31 +39,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.set_defaults(func=run)
 
 
-def spurious_from_graph(graph: Path, task: str | None) -> list[str]:
-    """The spurious components of a CRWM artifact (only the task's components when a task is given)."""
+def spurious_from_graph(graph: Path | None, task: str | None) -> tuple[list[str], str]:
+    """The spurious components of a CRWM artifact (only the task's components when a task is given).
+
+    `graph=None` uses the packaged default artifact. Also returns a note to show when it is synthetic.
+    """
     from crwm.artifact import load_artifact
     from crwm.graph import CausalGraph
     from crwm.task import get_task
 
-    g = CausalGraph(load_artifact(graph))
+    artifact = load_artifact(graph)
     components = get_task(task).components if task else None
-    return g.classify(components).spurious
+    spurious = CausalGraph(artifact).classify(components).spurious
+    where = "the packaged default CRWM" if graph is None else str(graph)
+    note = f"spurious components from {where}: {', '.join(spurious) or 'none'}"
+    if artifact.is_synthetic:
+        note += " (a synthetic graph, not learned from collected data)"
+    return spurious, note
 
 
 def run(args: argparse.Namespace) -> int:
     path: Path = args.reward
     if not path.is_file():
-        raise InputError(
-            f"reward file {str(path)!r} does not exist; pass a .py file that defines compute_reward."
-        )
+        raise InputError(f"reward file {str(path)!r} does not exist; pass a .py file that defines compute_reward.")
     spurious = list(args.spurious or [])
-    if args.graph is not None:
-        spurious += [s for s in spurious_from_graph(args.graph, args.task) if s not in spurious]
+    note = ""
+    if args.graph is not None or (args.task and args.spurious is None):
+        from_graph, note = spurious_from_graph(args.graph, args.task)
+        spurious += [s for s in from_graph if s not in spurious]
     report = validate_reward_code(path.read_text(), spurious=spurious, task=args.task, timeout_s=args.timeout)
     if args.json:
         print(report.model_dump_json(indent=2))
     else:
-        show(report, Console())
+        console = Console()
+        if note:
+            console.print(note, highlight=False)
+        show(report, console)
     return 0 if report.ok and not any(v.verdict == "present" for v in report.verdicts) else 1
 
 
@@ -78,20 +91,15 @@ def show(report: ValidationReport, console: Console) -> None:
         console.print(f"  [yellow]warning[/] {w}", highlight=False)
     if report.inputs_used:
         console.print(f"  inputs used: {', '.join(report.inputs_used)}", highlight=False)
-    if report.verdicts:
-        table = Table("component", "verdict", "inputs", "static", "dynamic", "lines", "why")
-        colour = {"pruned": "green", "present": "red", "unknown": "yellow"}
-        for v in report.verdicts:
-            table.add_row(
-                v.component,
-                f"[{colour[v.verdict]}]{v.verdict}[/]",
-                ", ".join(v.inputs),
-                v.static,
-                v.dynamic,
-                ", ".join(map(str, v.lines)),
-                v.why,
-            )
-        console.print(table)
+    colour = {"pruned": "green", "present": "red", "unknown": "yellow"}
+    for v in report.verdicts:
+        carriers = ", ".join(v.inputs or [f"term {t}" for t in v.terms]) or "nothing"
+        lines = f", lines {', '.join(map(str, v.lines))}" if v.lines else ""
+        console.print(
+            f"  [{colour[v.verdict]}]{v.verdict:7s}[/] {v.component} "
+            f"(via {carriers}; static {v.static}, dynamic {v.dynamic}{lines})\n          {v.why}",
+            highlight=False,
+        )
     total = report.timings_ms.get("total")
     if total is not None:
         console.print(f"  took {total:.0f} ms", highlight=False)

@@ -62,9 +62,7 @@ class ValidationReport(BaseModel):
     ok: bool = Field(description="The code compiles, follows the reward contract and runs on batches.")
     errors: list[CodeIssue] = Field(default_factory=list)
     warnings: list[str] = Field(default_factory=list)
-    extracted: bool = Field(
-        default=False, description="The code was taken out of a fenced block in the text given."
-    )
+    extracted: bool = Field(default=False, description="The code was taken out of a fenced block in the text given.")
     takes_obs_dict: bool | None = None
     inputs_used: list[str] = Field(default_factory=list)
     inputs_unknown: list[str] = Field(
@@ -73,9 +71,7 @@ class ValidationReport(BaseModel):
     input_shapes: dict[str, list[int]] = Field(default_factory=dict)
     components_returned: list[str] = Field(default_factory=list)
     verdicts: list[ComponentVerdict] = Field(default_factory=list)
-    nonfinite: dict[str, Finite] = Field(
-        default_factory=dict, description="Terms with NaN/inf on the samples."
-    )
+    nonfinite: dict[str, Finite] = Field(default_factory=dict, description="Terms with NaN/inf on the samples.")
     deterministic: bool | None = None
     single_step_ok: bool | None = None
     torch_inputs: bool | None = None
@@ -133,8 +129,7 @@ def validate_reward_code(
     report.inputs_used = list(read.names)
     if read.dynamic_keys:
         report.warnings.append(
-            "the code reads obs with computed keys or passes obs on whole; "
-            "inputs_used lists only the constant keys."
+            "the code reads obs with computed keys or passes obs on whole; inputs_used lists only the constant keys."
         )
     if space is not None:
         report.inputs_unknown = [n for n in read.names if n not in space]
@@ -174,9 +169,7 @@ def validate_reward_code(
             timeout_s,
         )
     except CRWMError as e:
-        report.errors.append(
-            CodeIssue(kind="sandbox", message=str(e), fix="Retry; if it persists, simplify the code.")
-        )
+        report.errors.append(CodeIssue(kind="sandbox", message=str(e), fix="Retry; if it persists, simplify the code."))
         report.timings_ms["total"] = _ms(started)
         return report
     report.isolation, report.isolation_note = box.isolation, box.isolation_note
@@ -201,9 +194,7 @@ def validate_reward_code(
     report.single_step_ok = meta["single_step_ok"]
     report.warnings += meta["warnings"]
     if not report.deterministic:
-        report.warnings.append(
-            "two calls on the same inputs gave different totals; the reward is not deterministic."
-        )
+        report.warnings.append("two calls on the same inputs gave different totals; the reward is not deterministic.")
     if not report.single_step_ok:
         failure = meta["single_step_error"] or {}
         report.errors.append(
@@ -266,9 +257,7 @@ def _samples(
     return sample_inputs(shapes, batch)
 
 
-def carriers(
-    component: str, keys: list[str], pool: Pool, spec: TaskSpec | None
-) -> tuple[str | None, list[str]]:
+def carriers(component: str, keys: list[str], pool: Pool, spec: TaskSpec | None) -> tuple[str | None, list[str]]:
     """The pool component a spurious name maps to, and the observation keys that carry it."""
     mapped = _normalized(component)
     names = {component} | ({mapped} if mapped else set())
@@ -326,8 +315,8 @@ def _verdict(
             "unknown",
             "unknown",
             "not_run",
-            f"{carried} no observation carries it, so nothing can be perturbed; "
-            "return it as a named term or pass an observation_space whose keys include it.",
+            f"{carried} no observation carries it, so nothing can be perturbed; return it as a named "
+            "term, or map it to an observation (observation_space or the task's component_sources).",
         )
     s = static or {"verdict": "unknown", "reason": "no static result", "lines": []}
     d = dynamic or {"verdict": "not_run", "reason": "no dynamic result"}
