@@ -57,9 +57,7 @@ def parse_reward(code: str) -> tuple[ast.Module | None, list[CodeProblem]]:
     try:
         tree = ast.parse(code, filename=FILENAME)
     except SyntaxError as e:
-        return None, [
-            CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")
-        ]
+        return None, [CodeProblem(f"syntax error: {e.msg}", e.lineno, e.offset, "Fix the Python syntax at that line.")]
     except (ValueError, RecursionError, MemoryError) as e:
         return None, [
             CodeProblem(
@@ -162,9 +160,7 @@ def as_batch_array(value: Any, batch: int, what: str) -> tuple[np.ndarray, bool]
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise SandboxError(
-            f"{what} is a {type(value).__name__}, not a number or array; return arrays."
-        ) from None
+        raise SandboxError(f"{what} is a {type(value).__name__}, not a number or array; return arrays.") from None
     if a.ndim == 0:
         return np.full(batch, float(a)), True
     if a.shape == (batch, 1):
@@ -188,13 +184,10 @@ def check_output(out: Any, batch: int) -> tuple[np.ndarray, dict[str, np.ndarray
     total, scalar = as_batch_array(out[0], batch, "the total reward")
     if scalar and batch > 1:
         raise SandboxError(
-            f"the total reward is a single number for a batch of {batch}; "
-            f"return one value per step, shape ({batch},)."
+            f"the total reward is a single number for a batch of {batch}; return one value per step, shape ({batch},)."
         )
     if len(out[1]) > MAX_COMPONENTS:
-        raise SandboxError(
-            f"components has {len(out[1])} entries; return at most {MAX_COMPONENTS} named terms."
-        )
+        raise SandboxError(f"components has {len(out[1])} entries; return at most {MAX_COMPONENTS} named terms.")
     components: dict[str, np.ndarray] = {}
     warnings: list[str] = []
     for key, value in out[1].items():

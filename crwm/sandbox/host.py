@@ -123,9 +123,7 @@ class Sandbox:
     start_timeout_s: how long a cold worker may take to import numpy, torch and sympy.
     """
 
-    def __init__(
-        self, memory_mb: int = 1024, bwrap: bool | None = None, start_timeout_s: float = 120.0
-    ) -> None:
+    def __init__(self, memory_mb: int = 1024, bwrap: bool | None = None, start_timeout_s: float = 120.0) -> None:
         if memory_mb < 64:
             raise InputError(f"memory_mb={memory_mb} is too small for numpy and torch; give at least 64.")
         self.memory_bytes = int(memory_mb) << 20
@@ -179,13 +177,9 @@ class Sandbox:
             if self.want_bwrap and bwrap is None:
                 raise SandboxError("bwrap=True but the `bwrap` binary is not on PATH; install bubblewrap.")
             if not self._bwrap_broken:
-                self.isolation_note = (
-                    "bubblewrap disabled" if self.want_bwrap is False else "bwrap not installed"
-                )
+                self.isolation_note = "bubblewrap disabled" if self.want_bwrap is False else "bwrap not installed"
             return _Worker(command, env, "rlimits")
-        return _Worker(
-            [bwrap, *BWRAP_ARGS, "--", *command], env | {"CRWM_SANDBOX_PIDNS": "1"}, "bwrap+rlimits"
-        )
+        return _Worker([bwrap, *BWRAP_ARGS, "--", *command], env | {"CRWM_SANDBOX_PIDNS": "1"}, "bwrap+rlimits")
 
     def _ensure(self) -> None:
         """A ready worker, starting one (falling back from bubblewrap if it cannot start) when needed."""
@@ -208,9 +202,7 @@ class Sandbox:
                 self._ensure()
                 self.isolation_note = note
                 return
-            raise SandboxError(
-                f"the sandbox worker did not start ({e}). Its stderr: {detail or '(empty)'}"
-            ) from None
+            raise SandboxError(f"the sandbox worker did not start ({e}). Its stderr: {detail or '(empty)'}") from None
 
     def request(
         self, meta: dict[str, Any], arrays: Mapping[str, np.ndarray], timeout_s: float
@@ -255,9 +247,7 @@ class Sandbox:
 def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """Observations as numeric arrays sharing one leading batch dimension, keyed for the wire."""
     if not isinstance(observations, Mapping) or not observations:
-        raise InputError(
-            "observations must be a non-empty dict {name: array with a leading batch dimension}."
-        )
+        raise InputError("observations must be a non-empty dict {name: array with a leading batch dimension}.")
     arrays: dict[str, np.ndarray] = {}
     for name, value in observations.items():
         if not isinstance(name, str) or not name.isidentifier():
@@ -278,8 +268,7 @@ def observation_arrays(observations: Mapping[str, Any]) -> dict[str, np.ndarray]
     sizes = {a.shape[0] for a in arrays.values()}
     if len(sizes) != 1:
         raise InputError(
-            f"observations have different batch sizes {sorted(sizes)}; "
-            "give every array the same first dimension."
+            f"observations have different batch sizes {sorted(sizes)}; give every array the same first dimension."
         )
     return arrays
 
@@ -289,9 +278,7 @@ def describe_error(error: Mapping[str, Any]) -> str:
     where = f" (line {line})" if line else ""
     fix = error.get("fix") or ""
     kind = error.get("kind", "error")
-    return f"reward code {kind} error{where}: {error.get('message', 'unknown failure')}" + (
-        f" {fix}" if fix else ""
-    )
+    return f"reward code {kind} error{where}: {error.get('message', 'unknown failure')}" + (f" {fix}" if fix else "")
 
 
 def _worker_env() -> dict[str, str]:

@@ -25,9 +25,7 @@ from crwm.sandbox.wire import OBS_PREFIX
 from crwm.task import REWARD_FUNCTION, call_reward
 
 
-def execute(
-    meta: dict[str, Any], arrays: dict[str, np.ndarray]
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def execute(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Dispatch one request; any failure of the reward code becomes a structured error."""
     op = meta.get("op")
     try:
@@ -45,9 +43,7 @@ def execute(
 class RewardFailure(Exception):
     """A compile, contract or runtime failure of the reward code, with where it happened."""
 
-    def __init__(
-        self, kind: str, message: str, line: int | None = None, col: int | None = None, fix: str = ""
-    ):
+    def __init__(self, kind: str, message: str, line: int | None = None, col: int | None = None, fix: str = ""):
         super().__init__(message)
         self.kind, self.message, self.line, self.col, self.fix = kind, message, line, col, fix
 
@@ -106,13 +102,9 @@ def guarded(thunk: Callable[[], Any], doing: str) -> Any:
     except SandboxError as e:
         raise RewardFailure("contract", str(e), _reward_line(e)) from None
     except RecursionError:
-        raise RewardFailure(
-            "runtime", f"recursion too deep while {doing}", fix="Remove the recursion."
-        ) from None
+        raise RewardFailure("runtime", f"recursion too deep while {doing}", fix="Remove the recursion.") from None
     except MemoryError:
-        raise RewardFailure(
-            "limit", f"out of memory while {doing}", fix="Use less memory per step."
-        ) from None
+        raise RewardFailure("limit", f"out of memory while {doing}", fix="Use less memory per step.") from None
     except Exception as e:  # reward code may raise anything; the reply names it
         raise RewardFailure(
             "runtime",
@@ -150,15 +142,11 @@ def call(
 def _batch_size(obs: Mapping[str, np.ndarray]) -> int:
     sizes = {v.shape[0] if v.ndim else 0 for v in obs.values()}
     if len(sizes) != 1 or 0 in sizes:
-        raise RewardFailure(
-            "input", f"observations need one shared leading batch dimension; got sizes {sorted(sizes)}"
-        )
+        raise RewardFailure("input", f"observations need one shared leading batch dimension; got sizes {sorted(sizes)}")
     return sizes.pop()
 
 
-def run_job(
-    meta: dict[str, Any], arrays: dict[str, np.ndarray]
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def run_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     t0 = time.perf_counter()
     fn, torch_inputs = load(meta["code"])
     load_ms = _ms(t0)
@@ -253,9 +241,7 @@ def validate_job(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> dict[st
         "single_step_ok": single_ok,
         "single_step_error": single_error,
         "warnings": warnings,
-        "static": {
-            k: {"verdict": v.verdict, "reason": v.reason, "lines": v.lines} for k, v in static.items()
-        },
+        "static": {k: {"verdict": v.verdict, "reason": v.reason, "lines": v.lines} for k, v in static.items()},
         "dynamic": dynamic,
         "timings": timings,
     }
@@ -300,9 +286,7 @@ def _perturb_terms(
                 try:
                     moved, _, _ = call(fn, obs, torch_inputs)
                 except RewardFailure as e:
-                    result.update(
-                        verdict="changed", scale=float(scale), reason=f"the reward failed: {e.message}"
-                    )
+                    result.update(verdict="changed", scale=float(scale), reason=f"the reward failed: {e.message}")
                     break
                 if not prune.identical(moved, base):
                     result.update(verdict="changed", scale=float(scale))

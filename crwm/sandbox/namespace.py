@@ -31,9 +31,7 @@ class StandIn:
         object.__setattr__(self, "_StandIn__name", name)
 
     def __setattr__(self, key: str, value: Any) -> None:
-        raise SandboxViolation(
-            f"{self.__name} is read-only inside reward code; assign to a local name instead."
-        )
+        raise SandboxViolation(f"{self.__name} is read-only inside reward code; assign to a local name instead.")
 
     def __getattr__(self, key: str) -> Any:
         raise SandboxViolation(
@@ -55,8 +53,7 @@ class _AliasMeta(type):
     def __call__(cls, *args: object, **kwargs: object) -> Any:
         # Constructors of these types accept raw buffers, offsets and strides.
         raise SandboxViolation(
-            f"{cls.__name__}(...) cannot be called in reward code; build arrays with "
-            "array/tensor/zeros/ones instead."
+            f"{cls.__name__}(...) cannot be called in reward code; build arrays with array/tensor/zeros/ones instead."
         )
 
 

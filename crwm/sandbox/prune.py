@@ -15,7 +15,6 @@ from __future__ import annotations
 import ast
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -27,9 +26,9 @@ from crwm.sandbox.terms import TermSite, node_span
 MAX_INLINE_DEPTH = 8
 # Functions whose result depends on their array argument's shape, dtype or device only.
 SHAPE_ONLY = frozenset(
-    "zeros_like ones_like empty_like full_like new_zeros new_ones shape size dim ndim device dtype numel "
-    "len".split()
+    "zeros_like ones_like empty_like full_like new_zeros new_ones shape size dim ndim device dtype numel len".split()
 )
+SHAPE = sp.Symbol("shape:")  # stands for an array's shape, dtype or device: never an input
 BUILTINS = frozenset("abs min max sum float int bool len round pow range tuple list".split())
 
 StaticVerdict = Literal["independent", "depends", "unknown"]
@@ -67,12 +66,6 @@ class _ObsDict:
 
 
 _OBS = _ObsDict()
-
-
-@lru_cache(maxsize=4096)
-def _fn(name: str) -> Any:
-    """An uninterpreted sympy function class per name (creating one is slow; names repeat)."""
-    return sp.Function(name)
 
 
 def _sym(value: Any, node: ast.AST | None = None) -> sp.Basic:
@@ -121,8 +114,31 @@ class _Interpreter:
         self.opaque_values = {t.at: t.symbol() for t in terms or [] if t.kind == "value"}
         self.globals: dict[str, Any] = {}
         self.helpers: dict[str, ast.FunctionDef] = {}
+        self._applied: dict[tuple[str, tuple[sp.Basic, ...]], sp.Symbol] = {}
+        self._inputs: dict[sp.Basic, frozenset[sp.Symbol]] = {}
         for node in tree.body:
             self._module_statement(node)
+
+    def _app(self, name: str, *args: sp.Basic) -> sp.Symbol:
+        """An uninterpreted function application, as an opaque symbol that remembers its inputs.
+
+        Equal applications are one symbol, so `f(x) - f(x)` still folds to 0; an opaque symbol
+        keeps sympy's assumption machinery out of the walk (a sympy Function was ~10x slower).
+        """
+        key = (name, args)
+        symbol = self._applied.get(key)
+        if symbol is None:
+            symbol = sp.Symbol(f"app:{len(self._applied)}:{name}")
+            self._applied[key] = symbol
+            self._inputs[symbol] = frozenset().union(*(self.inputs_of(a) for a in args))
+        return symbol
+
+    def inputs_of(self, expr: sp.Basic) -> frozenset[sp.Symbol]:
+        """The symbols of `expr` with every opaque application replaced by what it depends on."""
+        out: set[sp.Symbol] = set()
+        for s in expr.free_symbols:
+            out |= self._inputs.get(s, {s})
+        return frozenset(out)
 
     def _module_statement(self, node: ast.stmt) -> None:
         if isinstance(node, ast.FunctionDef):
@@ -172,9 +188,7 @@ class _Interpreter:
             self.statement(node, env, aliases, depth)
         raise Unproven("the function does not end with a return statement", stmts[-1] if stmts else None)
 
-    def statement(
-        self, node: ast.stmt, env: dict[str, Any], aliases: dict[str, set[str]], depth: int
-    ) -> None:
+    def statement(self, node: ast.stmt, env: dict[str, Any], aliases: dict[str, set[str]], depth: int) -> None:
         if isinstance(node, (ast.Pass, ast.Assert)):
             return
         if isinstance(node, ast.Expr):
@@ -252,30 +266,21 @@ class _Interpreter:
             if isinstance(holder, sp.Basic):
                 self._check_unshared(name, aliases, target)
                 index = self._index(target.slice, env, depth)
-                env[name] = _fn("setitem")(holder, index, _sym(value, target))
+                env[name] = self._app("setitem", holder, index, _sym(value, target))
                 return
         raise Unproven("assignment to a target the walk cannot follow", target)
 
     @staticmethod
     def _check_unshared(name: str, aliases: dict[str, set[str]], node: ast.AST) -> None:
         if aliases.get(name):
-            raise Unproven(
-                f"in-place update of {name!r}, which may share memory with {sorted(aliases[name])}", node
-            )
+            raise Unproven(f"in-place update of {name!r}, which may share memory with {sorted(aliases[name])}", node)
 
-    def _effect_call(
-        self, call: ast.Call, env: dict[str, Any], aliases: dict[str, set[str]], depth: int
-    ) -> None:
+    def _effect_call(self, call: ast.Call, env: dict[str, Any], aliases: dict[str, set[str]], depth: int) -> None:
         func = call.func
         if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name):
             name = func.value.id
             holder = env.get(name)
-            if (
-                isinstance(holder, dict)
-                and func.attr == "update"
-                and len(call.args) == 1
-                and not call.keywords
-            ):
+            if isinstance(holder, dict) and func.attr == "update" and len(call.args) == 1 and not call.keywords:
                 other = self.expr(call.args[0], env, depth)
                 if isinstance(other, dict):
                     holder.update(other)
@@ -317,24 +322,24 @@ class _Interpreter:
             op = _BINOPS.get(type(node.op))
             if op is not None:
                 return self._binop(op, left, right, node)
-            return _fn(type(node.op).__name__.lower())(_sym(left, node), _sym(right, node))
+            return self._app(type(node.op).__name__.lower(), _sym(left, node), _sym(right, node))
         if isinstance(node, ast.UnaryOp):
             operand = self.expr(node.operand, env, depth)
             if isinstance(node.op, ast.USub):
                 return -_sym(operand, node)
             if isinstance(node.op, ast.UAdd):
                 return operand
-            return _fn(type(node.op).__name__.lower())(_sym(operand, node))
+            return self._app(type(node.op).__name__.lower(), _sym(operand, node))
         if isinstance(node, ast.Compare):
             args = [self.expr(node.left, env, depth), *(self.expr(c, env, depth) for c in node.comparators)]
             ops = "_".join(type(o).__name__.lower() for o in node.ops)
-            return _fn(f"compare_{ops}")(*(_sym(a, node) for a in args))
+            return self._app(f"compare_{ops}", *(_sym(a, node) for a in args))
         if isinstance(node, ast.BoolOp):
             name = type(node.op).__name__.lower()
-            return _fn(f"bool_{name}")(*(_sym(self.expr(v, env, depth), node) for v in node.values))
+            return self._app(f"bool_{name}", *(_sym(self.expr(v, env, depth), node) for v in node.values))
         if isinstance(node, ast.IfExp):
             parts = (node.test, node.body, node.orelse)
-            return _fn("ifexp")(*(_sym(self.expr(p, env, depth), node) for p in parts))
+            return self._app("ifexp", *(_sym(self.expr(p, env, depth), node) for p in parts))
         if isinstance(node, (ast.Tuple, ast.List)):
             if any(isinstance(e, ast.Starred) for e in node.elts):
                 raise Unproven("starred element", node)
@@ -396,7 +401,7 @@ class _Interpreter:
                 except IndexError:
                     raise Unproven("index out of range", node) from None
             raise Unproven("computed index into a sequence", node)
-        return _fn("getitem")(_sym(base, node), self._index(node.slice, env, depth))
+        return self._app("getitem", _sym(base, node), self._index(node.slice, env, depth))
 
     def _attribute(self, node: ast.Attribute, env: dict[str, Any], depth: int) -> Any:
         base = self.expr(node.value, env, depth)
@@ -405,9 +410,9 @@ class _Interpreter:
         if base is _OBS:
             raise Unproven("obs used other than obs[key] or obs.get(key)", node)
         if node.attr in SHAPE_ONLY:
-            return _fn(f"attr_{node.attr}")(sp.Symbol("shape"))
+            return self._app(f"attr_{node.attr}", SHAPE)
         if node.attr in ("T", "real", "imag", "mT"):
-            return _fn(f"attr_{node.attr}")(_sym(base, node))
+            return self._app(f"attr_{node.attr}", _sym(base, node))
         return _Callable(node.attr, receiver=base)
 
     def _call(self, node: ast.Call, env: dict[str, Any], depth: int) -> Any:
@@ -432,24 +437,19 @@ class _Interpreter:
         short = func.name.rsplit(".", 1)[-1]
         if func.name.startswith("helper:"):
             return self._inline(func.name[7:], args, kwargs, node, depth)
-        if (
-            func.receiver is None
-            and func.name == "sum"
-            and len(args) == 1
-            and isinstance(args[0], (tuple, list))
-        ):
+        if func.receiver is None and func.name == "sum" and len(args) == 1 and isinstance(args[0], (tuple, list)):
             return sp.Add(*(_sym(a, node) for a in args[0]))
         if func.receiver is None and func.name in ("float", "abs") and len(args) == 1 and not kwargs:
-            return _fn(func.name)(_sym(args[0], node))
+            return self._app(func.name, _sym(args[0], node))
         if short in SHAPE_ONLY:
-            args = [sp.Symbol("shape")] + args[1:] if func.receiver is None else args
+            args = [SHAPE] + args[1:] if func.receiver is None else args
             if func.receiver is not None:
-                return _fn(f"method_{short}")(sp.Symbol("shape"), *(_sym(a, node) for a in args))
+                return self._app(f"method_{short}", SHAPE, *(_sym(a, node) for a in args))
         sym_args = [_sym(a, node) for a in args]
         sym_kwargs = [sp.Tuple(sp.Symbol(f"kw:{k}"), _sym(v, node)) for k, v in sorted(kwargs.items())]
         if func.receiver is not None:
-            return _fn(f"method_{func.name}")(_sym(func.receiver, node), *sym_args, *sym_kwargs)
-        return _fn(func.name)(*sym_args, *sym_kwargs)
+            return self._app(f"method_{func.name}", _sym(func.receiver, node), *sym_args, *sym_kwargs)
+        return self._app(func.name, *sym_args, *sym_kwargs)
 
     def _inline(self, name: str, args: list[Any], kwargs: dict[str, Any], node: ast.AST, depth: int) -> Any:
         if depth >= MAX_INLINE_DEPTH:
@@ -460,9 +460,7 @@ class _Interpreter:
             raise Unproven(f"helper {name!r} takes *args, **kwargs or positional-only arguments", node)
         params = [p.arg for p in (*a.args, *a.kwonlyargs)]
         env: dict[str, Any] = {}
-        defaults = dict(
-            zip([p.arg for p in a.args][len(a.args) - len(a.defaults) :], a.defaults, strict=True)
-        )
+        defaults = dict(zip([p.arg for p in a.args][len(a.args) - len(a.defaults) :], a.defaults, strict=True))
         defaults.update({p.arg: d for p, d in zip(a.kwonlyargs, a.kw_defaults, strict=True) if d is not None})
         for p, v in zip(params, args, strict=False):
             env[p] = v
@@ -550,13 +548,12 @@ def static_dependence(
     if not pending:
         return out
     try:
-        free = {str(s) for s in _free_symbols(_Interpreter(tree, inputs.takes_dict, sites).run())}
+        walk = _Interpreter(tree, inputs.takes_dict, sites)
+        free = {str(s) for s in walk.inputs_of(_expression(walk.run()))}
     except Unproven as e:
         at = f" (line {e.line})" if e.line else ""
         for component in pending:
-            out[component] = StaticResult(
-                "unknown", f"static walk stopped: {e.reason}{at}", [e.line] if e.line else []
-            )
+            out[component] = StaticResult("unknown", f"static walk stopped: {e.reason}{at}", [e.line] if e.line else [])
         return out
     except (RecursionError, MemoryError, ValueError, TypeError, AttributeError) as e:
         for component in pending:
@@ -569,15 +566,13 @@ def static_dependence(
             lines += [s.at[0] for s in sites if s.symbol() in hit]
             out[component] = StaticResult("depends", f"the total is a function of {', '.join(hit)}", lines)
         else:
-            out[component] = StaticResult(
-                "independent", "the coefficient of " + ", ".join(names) + " folds to zero"
-            )
+            out[component] = StaticResult("independent", "the coefficient of " + ", ".join(names) + " folds to zero")
     return out
 
 
-def _free_symbols(total: Any) -> set[sp.Symbol]:
+def _expression(total: Any) -> sp.Basic:
     if isinstance(total, sp.Basic):
-        return set(total.free_symbols)
+        return total
     raise Unproven("the returned total is not an expression the walk can see")
 
 

@@ -124,9 +124,7 @@ def _fix_for(msg: str) -> str:
 
 
 def _make_import(modules: dict[str, StandIn]) -> Any:
-    def guarded_import(
-        name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0
-    ) -> Any:
+    def guarded_import(name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0) -> Any:
         if level or name not in modules:
             raise SandboxViolation(
                 f"import of {name!r} is not allowed in reward code; only numpy, torch, math and typing "
@@ -208,9 +206,7 @@ def load_reward(code: str) -> Any:
     exec(compiled, namespace)
     fn = namespace.get(REWARD_FUNCTION)
     if not callable(fn):
-        raise SandboxError(
-            f"{REWARD_FUNCTION} is not a function after running the module level; define it with def."
-        )
+        raise SandboxError(f"{REWARD_FUNCTION} is not a function after running the module level; define it with def.")
     return fn
 
 

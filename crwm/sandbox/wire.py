@@ -59,19 +59,13 @@ def decode(header: bytes, body: bytes) -> tuple[dict[str, Any], dict[str, np.nda
     for spec in specs:
         dtype = DTYPES.get(spec.get("dtype"))
         shape = spec.get("shape")
-        if (
-            dtype is None
-            or not isinstance(shape, list)
-            or not all(isinstance(s, int) and s >= 0 for s in shape)
-        ):
+        if dtype is None or not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
             raise WireError(f"malformed array spec {spec!r}")
         n = int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
         if offset + n > len(body):
             raise WireError("frame body shorter than its header says")
         arrays[spec["name"]] = (
-            np.frombuffer(body, dtype=dtype, count=n // np.dtype(dtype).itemsize, offset=offset)
-            .reshape(shape)
-            .copy()
+            np.frombuffer(body, dtype=dtype, count=n // np.dtype(dtype).itemsize, offset=offset).reshape(shape).copy()
         )
         offset += n
     return meta, arrays
@@ -80,9 +74,7 @@ def decode(header: bytes, body: bytes) -> tuple[dict[str, Any], dict[str, np.nda
 def body_size(header: bytes) -> int:
     try:
         specs = json.loads(header)["arrays"]
-        return sum(
-            int(np.prod(s["shape"], dtype=np.int64)) * np.dtype(DTYPES[s["dtype"]]).itemsize for s in specs
-        )
+        return sum(int(np.prod(s["shape"], dtype=np.int64)) * np.dtype(DTYPES[s["dtype"]]).itemsize for s in specs)
     except (ValueError, KeyError, TypeError) as e:
         raise WireError(f"malformed frame header ({e})") from None
 

@@ -83,9 +83,7 @@ def _exercise(validate: bool, batch: int = 4) -> None:
     for code in (torch_code, numpy_code):
         jobs.execute({"op": "run", "code": code}, arrays)
         if validate:
-            jobs.execute(
-                {"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, arrays
-            )
+            jobs.execute({"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, arrays)
     if not validate:
         return
     jobs.execute({"op": "run", "code": "def compute_reward(a):\n    return a.ctypes, {}\n"}, arrays)
@@ -168,9 +166,7 @@ def _child(request_fd: int, reply_fd: int, devnull: int) -> None:
         try:
             data = wire.encode(reply_meta, reply_arrays)
         except (ValueError, TypeError) as e:
-            data = wire.encode(
-                {"ok": False, "error": {"kind": "output", "message": f"reply not encodable: {e}"}}
-            )
+            data = wire.encode({"ok": False, "error": {"kind": "output", "message": f"reply not encodable: {e}"}})
         if len(data) > REPLY_LIMIT_BYTES:
             message = f"the reward's output is {len(data)} bytes, over {REPLY_LIMIT_BYTES}"
             fix = "Return one value per step for the total and each component."
@@ -225,9 +221,7 @@ def _sweep_namespace(keep: set[int]) -> None:
                 pass
 
 
-def handle(
-    spare: _Spare, meta: dict[str, Any], frame: bytes
-) -> tuple[dict[str, Any] | None, bytes | None, float]:
+def handle(spare: _Spare, meta: dict[str, Any], frame: bytes) -> tuple[dict[str, Any] | None, bytes | None, float]:
     """Hand one request to a spare child; returns (error meta, None) or (None, reply frame), and ms."""
     timeout_s = float(meta.get("timeout_s", 10.0))
     started = time.monotonic()
