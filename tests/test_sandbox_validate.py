@@ -178,6 +178,8 @@ def test_sample_inputs_are_used_as_given() -> None:
 def test_fenced_reply_is_extracted_and_said_so() -> None:
     report = validate_reward_code("Here you go:\n```python\n" + EUREKA + "```\n", task="FetchPush-v4")
     assert report.ok and report.extracted
+    report = validate_reward_code("The reward:\n" + EUREKA + "\nIt prunes velocity.", task="FetchPush-v4")
+    assert report.ok and report.extracted
 
 
 def cli_main(argv: list[str]) -> int:

@@ -147,7 +147,6 @@ def _child(request_fd: int, reply_fd: int, devnull: int) -> None:
         os.closerange(REPLY_FD + 1, 1 << 16)
         # While idle, take the copy-on-write faults a reward call causes, off the request's clock.
         gc.disable()
-        _exercise(validate=True, batch=8)
         _exercise(validate=False, batch=1000)
         meta, arrays = wire.read_frame(REQUEST_FD, None)
         t_request = time.perf_counter()

@@ -7,6 +7,7 @@ component) and turns the worker's reply into a `ValidationReport`.
 
 from __future__ import annotations
 
+import ast
 import time
 from collections.abc import Mapping
 from functools import lru_cache
@@ -228,8 +229,17 @@ def validate_reward_code(
 
 
 def _source(code: str) -> tuple[str, bool]:
+    """The code to validate, and whether it was taken out of a reply (fenced, or prose around bare code)."""
     if "```" in code or "~~~" in code:
         return extract_reward_code(code), True
+    try:
+        ast.parse(code)
+    except (SyntaxError, ValueError):
+        try:
+            extracted = extract_reward_code(code)
+        except CRWMError:
+            return code, False  # report the syntax error of the text as given
+        return extracted, extracted.strip() != code.strip()
     return code, False
 
 
