@@ -178,7 +178,7 @@ def reward_globals() -> dict[str, Any]:
     safe = dict(safe_builtins)
     for name in EXTRA_BUILTINS:
         safe[name] = getattr(builtins, name)
-    for name in ("setattr", "delattr", "hasattr", "getattr", "id", "hash", "type", "vars", "dir"):
+    for name in ("setattr", "delattr", "hasattr", "getattr", "id", "hash", "type", "vars", "dir", "__build_class__"):
         safe.pop(name, None)
     safe["getattr"] = guarded_getattr
     safe["__import__"] = _make_import(modules)
