@@ -51,14 +51,14 @@ def _warm_up() -> None:
 
     torch.set_num_threads(1)
     torch.set_num_interop_threads(1)
-    _exercise(validate=True)
+    _exercise(validate=True, batch=1000)
     # Objects that exist now are never collected: a collection in a child would write to every one
     # of them and copy the pages a fork shares.
     gc.freeze()
 
 
-def _exercise(validate: bool, batch: int = 4) -> None:
-    """Run sample rewards through the job code (trusted samples, in this process)."""
+def _exercise(validate: bool, batch: int = 4, stop: Callable[[], bool] = lambda: False) -> None:
+    """Run sample rewards through the job code (trusted samples, in this process), until `stop()`."""
     from crwm.sandbox import jobs
 
     torch_code = (
@@ -79,15 +79,20 @@ def _exercise(validate: bool, batch: int = 4) -> None:
         "    return -d + 0.0 * np.tanh(obs['b'][:, 0]) + x, {'d': d}\n"
     )
     rng = np.random.default_rng(0)
-    arrays = {"obs:a": rng.normal(size=(batch, 3)), "obs:b": rng.normal(size=(batch, 3))}
+    small = {"obs:a": rng.normal(size=(4, 3)), "obs:b": rng.normal(size=(4, 3))}
+    large = {"obs:a": rng.normal(size=(batch, 3)), "obs:b": rng.normal(size=(batch, 3))}
+    steps: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
     for code in (torch_code, numpy_code):
-        jobs.execute({"op": "run", "code": code}, arrays)
+        steps.append(({"op": "run", "code": code}, large))
         if validate:
-            jobs.execute({"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, arrays)
-    if not validate:
-        return
-    jobs.execute({"op": "run", "code": "def compute_reward(a):\n    return a.ctypes, {}\n"}, arrays)
-    jobs.execute({"op": "run", "code": "def compute_reward(a:\n"}, arrays)
+            steps.append(({"op": "validate", "code": code, "targets": {"x": ["b"]}, "n_perturbations": 2}, small))
+    if validate:
+        steps.append(({"op": "run", "code": "def compute_reward(a):\n    return a.ctypes, {}\n"}, small))
+        steps.append(({"op": "run", "code": "def compute_reward(a:\n"}, small))
+    for meta, arrays in steps:
+        if stop():
+            return
+        jobs.execute(meta, arrays)
 
 
 def _limit_child(memory_bytes: int, cpu_s: int, max_fd: int) -> str:
@@ -111,6 +116,7 @@ def _limit_child(memory_bytes: int, cpu_s: int, max_fd: int) -> str:
 
 
 REQUEST_FD, REPLY_FD = 3, 4
+READY = b"R"
 
 
 class _Spare:
@@ -126,6 +132,12 @@ class _Spare:
             _child(req_r, reply_w, devnull)
         os.close(req_r)
         os.close(reply_w)
+        self.ready = False  # the child writes READY once it has warmed its copy-on-write pages
+
+    def poll_ready(self, timeout: float | None = 0.0) -> bool:
+        if not self.ready and select.select([self.reply_r], [], [], timeout)[0]:
+            self.ready = os.read(self.reply_r, 1) == READY
+        return self.ready
 
     def close(self) -> None:
         for fd in (self.request_w, self.reply_r):
@@ -145,9 +157,11 @@ def _child(request_fd: int, reply_fd: int, devnull: int) -> None:
         for fd in (0, 1, 2):
             os.dup2(devnull, fd)
         os.closerange(REPLY_FD + 1, 1 << 16)
-        # While idle, take the copy-on-write faults a reward call causes, off the request's clock.
+        # While idle, take the copy-on-write faults a request causes (~2,000 page copies, 20 ms
+        # for a validation) off the request's clock, then say so; a request that arrives first wins.
         gc.disable()
-        _exercise(validate=False, batch=1000)
+        _exercise(validate=True, batch=1000, stop=lambda: bool(select.select([REQUEST_FD], [], [], 0)[0]))
+        os.write(REPLY_FD, READY)
         meta, arrays = wire.read_frame(REQUEST_FD, None)
         t_request = time.perf_counter()
         _, extra = wire.read_frame(REQUEST_FD, None)
@@ -230,6 +244,8 @@ def handle(spare: _Spare, meta: dict[str, Any], frame: bytes) -> tuple[dict[str,
     try:
         wire.write_all(spare.request_w, frame, deadline)
         wire.write_all(spare.request_w, _precompiled_frame(meta.get("code")), deadline)
+        if not spare.poll_ready(max(0.0, deadline - time.monotonic())):
+            raise wire.WireError("timed out" if time.monotonic() >= deadline else "the child did not start")
         _, reply = wire.read_raw(spare.reply_r, deadline, REPLY_LIMIT_BYTES + wire.MAX_HEADER_BYTES)
     except wire.WireError as e:
         if "exceeds the limit" in str(e):
@@ -296,6 +312,10 @@ class _Children:
         self.swept = True
 
     def take(self) -> _Spare:
+        """A warmed spare if there is one, else the oldest (still warming), else a fresh fork."""
+        for i, spare in enumerate(self.spares):
+            if spare.poll_ready():
+                return self.spares.pop(i)
         return self.spares.pop(0) if self.spares else _Spare(self.devnull)
 
     def retire(self, child: _Spare) -> None:
