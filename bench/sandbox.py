@@ -103,8 +103,12 @@ def main() -> int:
 
     sandbox = Sandbox()
 
+    reports: list[ValidationReport] = []
+
     def validate() -> ValidationReport:
-        return validate_reward_code(REWARD, spurious=["object_velp"], task="FetchPush-v4", sandbox=sandbox)
+        report = validate_reward_code(REWARD, spurious=["object_velp"], task="FetchPush-v4", sandbox=sandbox)
+        reports.append(report)
+        return report
 
     report = validate()
     assert report.ok and report.verdicts[0].verdict == "pruned", report
@@ -113,14 +117,15 @@ def main() -> int:
     peer_arrays = {f"obs:{k}": v for k, v in samples.items()}
     peer_meta = {"code": REWARD, "targets": {"object_velp": ["object_velp"]}, "n_perturbations": 32}
     results["validate_warm_back_to_back_ms"] = median_ms(validate, args.repeats)
-    results["validate_warm_idle_ms"] = median_ms(validate, args.repeats, idle_s=0.25)
-    results["validate_peer_in_process_ms"] = median_ms(
-        lambda: validate_job(dict(peer_meta), peer_arrays), args.repeats
-    )
+    reports.clear()
+    results["validate_warm_idle_ms"] = median_ms(validate, args.repeats, idle_s=0.5)
+    for phase in ("child", "compile", "contract", "static", "dynamic"):
+        results[f"validate_idle_{phase}_ms"] = statistics.median(r.timings_ms[phase] for r in reports)
+    results["validate_peer_in_process_ms"] = median_ms(lambda: validate_job(dict(peer_meta), peer_arrays), args.repeats)
 
     sandbox.run(REWARD, obs1k)
     results["batch_1000_ms"] = median_ms(lambda: sandbox.run(REWARD, obs1k), args.repeats)
-    results["batch_1000_idle_ms"] = median_ms(lambda: sandbox.run(REWARD, obs1k), args.repeats, idle_s=0.25)
+    results["batch_1000_idle_ms"] = median_ms(lambda: sandbox.run(REWARD, obs1k), args.repeats, idle_s=0.5)
     results["batch_1000_peer_ms"] = median_ms(lambda: peer_call(obs1k), args.repeats)
     results["batch_10000_ms"] = median_ms(lambda: sandbox.run(REWARD, obs10k), args.repeats)
     results["batch_10000_peer_ms"] = median_ms(lambda: peer_call(obs10k), args.repeats)
@@ -142,6 +147,10 @@ def main() -> int:
     row("reward on 1,000 steps, idle between calls", "batch_1000_idle_ms", "batch_1000_peer_ms", 20)
     row("reward on 1,000 steps, back to back", "batch_1000_ms", "batch_1000_peer_ms", 20)
     row("reward on 10,000 steps, back to back", "batch_10000_ms", "batch_10000_peer_ms")
+    phases = ", ".join(
+        f"{p} {float(results[f'validate_idle_{p}_ms']):.1f}" for p in ("compile", "contract", "static", "dynamic")
+    )
+    print(f"warm validation inside the sandbox child: {float(results['validate_idle_child_ms']):.1f} ms ({phases})")
     if args.out:
         args.out.write_text(json.dumps(results, indent=2))
     return 0

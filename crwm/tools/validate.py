@@ -76,9 +76,13 @@ class ValidationReport(BaseModel):
     deterministic: bool | None = None
     single_step_ok: bool | None = None
     torch_inputs: bool | None = None
-    timings_ms: dict[str, float] = Field(default_factory=dict)
-    isolation: str = ""
-    isolation_note: str = ""
+    timings_ms: dict[str, float] = Field(
+        default_factory=dict,
+        description="total (this call), worker (round trip to the sandbox), child (inside it), and its phases: "
+        "setup, compile, contract, static, dynamic.",
+    )
+    isolation: str = Field(default="", description='"bwrap+rlimits", or "rlimits" when bubblewrap is unavailable.')
+    isolation_note: str = Field(default="", description="Why bubblewrap is not used, when it is not.")
 
     @property
     def all_pruned(self) -> bool:
