@@ -1,0 +1,1 @@
+"""Offline evaluation of reward code on recorded trajectories: R̄(τ), AUC, bootstrap, the picture."""

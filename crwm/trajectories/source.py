@@ -1,0 +1,171 @@
+"""Stream step tables from Parquet in bounded batches, with trajectories keyed by (task, run_id, episode)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from crwm.dataset import OBS, STEP_KEYS, VAR
+from crwm.errors import DatasetError, InputError
+
+DEFAULT_BATCH_STEPS = 131_072
+
+
+@dataclass
+class TrajectoryKeys:
+    """A growing registry that numbers trajectories in the order they are first seen."""
+
+    task: list[str] = field(default_factory=list)
+    run_id: list[str] = field(default_factory=list)
+    episode: list[int] = field(default_factory=list)
+    _index: dict[tuple[str, str, int], int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.task)
+
+    def ids(self, task: pa.Array, run_id: pa.Array, episode: np.ndarray) -> np.ndarray:
+        """The trajectory number of every row; Python work is per distinct trajectory, not per row."""
+        t_enc = pc.dictionary_encode(task).combine_chunks() if isinstance(task, pa.ChunkedArray) else (
+            pc.dictionary_encode(task))
+        r_enc = pc.dictionary_encode(run_id).combine_chunks() if isinstance(run_id, pa.ChunkedArray) else (
+            pc.dictionary_encode(run_id))
+        t_codes = t_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        r_codes = r_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        triples = np.stack([t_codes, r_codes, episode.astype(np.int64)], axis=1)
+        uniq, inverse = np.unique(triples, axis=0, return_inverse=True)
+        t_names, r_names = t_enc.dictionary.to_pylist(), r_enc.dictionary.to_pylist()
+        local = np.empty(len(uniq), dtype=np.int64)
+        for k, (ti, ri, ep) in enumerate(uniq.tolist()):
+            key = (t_names[ti], r_names[ri], int(ep))
+            gid = self._index.get(key)
+            if gid is None:
+                gid = self._index[key] = len(self.task)
+                self.task.append(key[0])
+                self.run_id.append(key[1])
+                self.episode.append(key[2])
+            local[k] = gid
+        return local[inverse.reshape(-1)]
+
+    def name(self, i: int) -> str:
+        return f"{self.task[i]}/{self.run_id[i]}/ep{self.episode[i]}"
+
+
+@dataclass
+class StepBatch:
+    """A batch of steps: trajectory numbers, time index, per-step success and the requested observations."""
+
+    trajectory: np.ndarray
+    t: np.ndarray
+    success: np.ndarray
+    observations: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+
+def column_to_numpy(col: pa.Array | pa.ChunkedArray) -> np.ndarray:
+    """A numeric or fixed-size-list column as a float64 array of shape (n,) or (n, k)."""
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+        k = col.type.list_size
+        return col.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(col), k)
+    if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False)
+        if lengths.size and (lengths != lengths[0]).any():
+            raise DatasetError("a list column has rows of different lengths; store vectors with one fixed size.")
+        k = int(lengths[0]) if lengths.size else 0
+        return col.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(col), k)
+    return col.to_numpy(zero_copy_only=False).astype(np.float64)
+
+
+def success_column(schema: pa.Schema, success_key: str | None, where: str) -> str:
+    """The column that holds per-step success: `success`, or the one `success_key` names."""
+    if success_key is None:
+        return "success"
+    for name in (success_key, OBS + success_key, VAR + success_key):
+        if name in schema.names:
+            return name
+    raise InputError(
+        f"success_key {success_key!r} is not a column of {where}; use one of "
+        f"{[n for n in schema.names if n not in STEP_KEYS]} or leave it unset for 'success'."
+    )
+
+
+def observation_names(schema: pa.Schema) -> list[str]:
+    return [n[len(OBS) :] for n in schema.names if n.startswith(OBS)]
+
+
+def check_step_schema(schema: pa.Schema, where: str) -> None:
+    missing = [c for c in (*STEP_KEYS, "success") if c not in schema.names]
+    if missing:
+        raise DatasetError(
+            f"{where} is not a step table: it lacks the columns {missing}. Convert it with "
+            "`crwm trajectories convert` (ManiSkill .h5, JSONL or NPZ)."
+        )
+
+
+def tasks_in(files: Sequence[Path]) -> list[str]:
+    """The distinct tasks over all files, read from the task column only."""
+    seen: set[str] = set()
+    for f in files:
+        pf = open_step_file(f)
+        check_step_schema(pf.schema_arrow, str(f))
+        for batch in pf.iter_batches(columns=["task"], batch_size=DEFAULT_BATCH_STEPS):
+            seen.update(pc.unique(batch.column(0)).to_pylist())
+    return sorted(seen)
+
+
+def open_step_file(f: Path) -> pq.ParquetFile:
+    try:
+        return pq.ParquetFile(f)
+    except (pa.ArrowInvalid, OSError) as e:
+        raise DatasetError(f"{str(f)!r} is not a readable Parquet step table ({e}).") from None
+
+
+def iter_step_batches(
+    files: Sequence[Path],
+    keys: TrajectoryKeys,
+    observations: Sequence[str],
+    success_key: str | None = None,
+    task: str | None = None,
+    batch_steps: int = DEFAULT_BATCH_STEPS,
+) -> Iterator[StepBatch]:
+    """Yield batches of at most `batch_steps` rows, reading only the columns needed.
+
+    Memory is bounded by the batch, whatever the size of the files; a trajectory may span batches.
+    """
+    for f in files:
+        pf = open_step_file(f)
+        schema = pf.schema_arrow
+        check_step_schema(schema, str(f))
+        missing = [o for o in observations if OBS + o not in schema.names]
+        if missing:
+            raise InputError(
+                f"the reward reads {missing}, which {str(f)!r} does not record "
+                f"(it has {observation_names(schema)}); use only those observation names."
+            )
+        succ = success_column(schema, success_key, str(f))
+        columns = list(dict.fromkeys([*STEP_KEYS, succ, *(OBS + o for o in observations)]))
+        for batch in pf.iter_batches(columns=columns, batch_size=batch_steps):
+            if task is not None:
+                batch = batch.filter(pc.equal(batch.column("task"), task))
+                if batch.num_rows == 0:
+                    continue
+            episode = batch.column("episode").to_numpy(zero_copy_only=False)
+            trajectory = keys.ids(batch.column("task"), batch.column("run_id"), episode)
+            s = batch.column(succ)
+            success = (s.to_numpy(zero_copy_only=False).astype(bool) if pa.types.is_boolean(s.type)
+                       else column_to_numpy(s) > 0.5)
+            yield StepBatch(
+                trajectory=trajectory,
+                t=batch.column("t").to_numpy(zero_copy_only=False).astype(np.int64),
+                success=success,
+                observations={o: column_to_numpy(batch.column(OBS + o)) for o in observations},
+            )
