@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+from crwm.tools.auc import OfflineAUCReport, evaluate_offline_auc
 from crwm.tools.components import ComponentList, list_components
 from crwm.tools.graph import GraphQuery, query_causal_graph
 
-__all__ = ["ComponentList", "GraphQuery", "list_components", "query_causal_graph"]
+__all__ = [
+    "ComponentList",
+    "GraphQuery",
+    "OfflineAUCReport",
+    "evaluate_offline_auc",
+    "list_components",
+    "query_causal_graph",
+]

@@ -169,3 +169,51 @@ def iter_step_batches(
                 success=success,
                 observations={o: column_to_numpy(batch.column(OBS + o)) for o in observations},
             )
+
+
+@dataclass
+class TaskSummary:
+    """What one task's trajectories hold, as `crwm trajectories info` shows it."""
+
+    task: str
+    trajectories: int = 0
+    successes: int = 0
+    steps: int = 0
+
+
+def summarize(files: Sequence[Path], success_key: str | None = None,
+              batch_steps: int = DEFAULT_BATCH_STEPS) -> tuple[list[TaskSummary], dict[str, int], list[str]]:
+    """Per-task counts (success = last step), observation widths and structural variables, streamed."""
+    keys = TrajectoryKeys()
+    last_t = np.zeros(0, dtype=np.int64)
+    last_s = np.zeros(0, dtype=bool)
+    count = np.zeros(0, dtype=np.int64)
+    widths: dict[str, int] = {}
+    variables: list[str] = []
+    for f in files:
+        schema = open_step_file(f).schema_arrow
+        check_step_schema(schema, str(f))
+        for name in observation_names(schema):
+            typ = schema.field(OBS + name).type
+            widths[name] = typ.list_size if pa.types.is_fixed_size_list(typ) else 1
+        variables += [n[len(VAR):] for n in schema.names if n.startswith(VAR) and n[len(VAR):] not in variables]
+        for b in iter_step_batches([f], keys, [], success_key=success_key, batch_steps=batch_steps):
+            n = len(keys)
+            if count.size < n:
+                grow = n - count.size
+                count, last_t = np.r_[count, np.zeros(grow, np.int64)], np.r_[last_t, np.full(grow, -1, np.int64)]
+                last_s = np.r_[last_s, np.zeros(grow, bool)]
+            count += np.bincount(b.trajectory, minlength=n)[:n]
+            later = b.t > last_t[b.trajectory]
+            # Rows are visited in order; a later row of the same trajectory overwrites an earlier one.
+            order = np.lexsort((b.t, b.trajectory))
+            idx = order[later[order]]
+            last_t[b.trajectory[idx]] = b.t[idx]
+            last_s[b.trajectory[idx]] = b.success[idx]
+    summaries: dict[str, TaskSummary] = {}
+    for i, task in enumerate(keys.task):
+        s = summaries.setdefault(task, TaskSummary(task))
+        s.trajectories += 1
+        s.successes += int(last_s[i])
+        s.steps += int(count[i])
+    return sorted(summaries.values(), key=lambda s: s.task), widths, variables
