@@ -157,4 +157,5 @@ def test_report_gives_component_aucs_and_per_trajectory_means() -> None:
     assert by["progress"].auc == pytest.approx(rank_auc(progress, y))
     assert by["progress"].auc > 0.9 and 0.2 < by["noise"].auc < 0.8
     assert r.n_pairs == 625 and len(r.trajectories) == 50
-    assert r.trajectories[3].mean_reward == pytest.approx(progress[3] - 0.1 * noise[3])
+    third = next(t for t in r.trajectories if t.episode == 3)
+    assert third.success and third.mean_reward == pytest.approx(progress[3] - 0.1 * noise[3])

@@ -9,6 +9,7 @@ which equals U / (n₁·n₀) with U = Σ rank(success) − n₁(n₁+1)/2 under
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,45 +69,72 @@ class BootstrapCI:
     seed: int
 
 
+def _class_counts(rng: np.random.Generator, n: int, b: int) -> np.ndarray:
+    """(n, b) counts: how often each of n items is drawn in each of b resamples of n draws with replacement."""
+    dtype = np.int32 if n * b < 2**31 else np.int64
+    draws = rng.integers(0, n, size=(b, n), dtype=dtype) * dtype(b) + np.arange(b, dtype=dtype)[:, None]
+    return np.bincount(draws.ravel(), minlength=n * b).reshape(n, b)
+
+
+def bootstrap_aucs(
+    score_sets: Sequence[np.ndarray],
+    labels: np.ndarray,
+    n_resamples: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 0,
+    block: int = 128,
+) -> list[BootstrapCI]:
+    """Percentile CIs of the AUC of each score vector, resampling successes and failures separately.
+
+    A resample is a pair of count vectors (w₁ over successes, w₀ over failures; class sizes stay fixed),
+    shared by all score vectors so their intervals come from the same resampled trajectories. With
+    failures sorted once per vector, AUC* = Σᵢ w₁ᵢ·(W₀(<xᵢ) + W₀(≤xᵢ)) / (2·n₁·n₀), W₀ the cumulative
+    failure counts: O(n) per resample in exact integer arithmetic. `block` resamples are drawn at a
+    time, laid out (items, resamples) so that the cumulative sum runs over contiguous rows.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"confidence={confidence} must lie strictly between 0 and 1, e.g. 0.95.")
+    if n_resamples < 1:
+        raise InputError(f"n_bootstrap={n_resamples} must be at least 1 (1000 is the default).")
+    prepared = []
+    for scores in score_sets:
+        pos, neg = _split(scores, labels)
+        if pos.size == 0 or neg.size == 0:
+            raise InputError(f"bootstrap needs both classes; got {pos.size} successes and {neg.size} failures.")
+        order = np.argsort(neg, kind="mergesort")
+        neg_sorted = neg[order]
+        # Failures strictly below each success, and below or tied (indexes into the cumulative counts).
+        below = np.searchsorted(neg_sorted, pos, side="left")
+        upto = np.searchsorted(neg_sorted, pos, side="right")
+        prepared.append((order, below, upto))
+    n1, n0 = int(np.count_nonzero(labels)), int(np.size(labels) - np.count_nonzero(labels))
+    rng = np.random.default_rng(seed)
+    aucs = np.empty((len(prepared), n_resamples), dtype=np.float64)
+    for start in range(0, n_resamples, block):
+        b = min(block, n_resamples - start)
+        w1, w0 = _class_counts(rng, n1, b), _class_counts(rng, n0, b)
+        cum = np.zeros((n0 + 1, b), dtype=np.int64)
+        for k, (order, below, upto) in enumerate(prepared):
+            np.cumsum(w0[order], axis=0, out=cum[1:])
+            twice = (w1 * (cum[below] + cum[upto])).sum(axis=0)
+            aucs[k, start : start + b] = twice / (2.0 * n1 * n0)
+    alpha = (1.0 - confidence) / 2.0
+    out = []
+    for row in aucs:
+        low, high = np.quantile(row, [alpha, 1.0 - alpha])
+        out.append(BootstrapCI(float(low), float(high), confidence, n_resamples, seed))
+    return out
+
+
 def bootstrap_auc(
     scores: np.ndarray,
     labels: np.ndarray,
     n_resamples: int = 1000,
     confidence: float = 0.95,
     seed: int = 0,
-    block: int = 64,
 ) -> BootstrapCI:
-    """Percentile CI of the AUC, resampling successes and failures separately (class sizes stay fixed).
-
-    A resample is a pair of multinomial count vectors (w₁ over successes, w₀ over failures), so
-    AUC* = Σᵢ w₁ᵢ·(W₀(<xᵢ) + ½·W₀(=xᵢ)) / (n₁·n₀), where W₀ are cumulative failure counts in sorted
-    order. After one sort each resample costs O(n); `block` resamples are drawn at a time to bound memory.
-    """
-    if not 0.0 < confidence < 1.0:
-        raise InputError(f"confidence={confidence} must lie strictly between 0 and 1, e.g. 0.95.")
-    if n_resamples < 1:
-        raise InputError(f"n_bootstrap={n_resamples} must be at least 1 (1000 is the default).")
-    pos, neg = _split(scores, labels)
-    n1, n0 = pos.size, neg.size
-    if n1 == 0 or n0 == 0:
-        raise InputError(f"bootstrap needs both classes; got {n1} successes and {n0} failures.")
-    order = np.argsort(neg, kind="mergesort")
-    neg_sorted = neg[order]
-    below = np.searchsorted(neg_sorted, pos, side="left")  # failures strictly below each success
-    upto = np.searchsorted(neg_sorted, pos, side="right")  # ... below or tied
-    rng = np.random.default_rng(seed)
-    aucs = np.empty(n_resamples, dtype=np.float64)
-    p1, p0 = np.full(n1, 1.0 / n1), np.full(n0, 1.0 / n0)
-    for start in range(0, n_resamples, block):
-        b = min(block, n_resamples - start)
-        w1 = rng.multinomial(n1, p1, size=b).astype(np.float64)
-        w0 = rng.multinomial(n0, p0, size=b)[:, order]
-        cum = np.concatenate([np.zeros((b, 1)), np.cumsum(w0, axis=1, dtype=np.float64)], axis=1)
-        kernel = (cum[:, below] + cum[:, upto]) / 2.0
-        aucs[start : start + b] = (w1 * kernel).sum(axis=1) / (n1 * n0)
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(aucs, [alpha, 1.0 - alpha])
-    return BootstrapCI(float(low), float(high), confidence, n_resamples, seed)
+    """Percentile CI of one score vector's AUC; see `bootstrap_aucs`."""
+    return bootstrap_aucs([scores], labels, n_resamples=n_resamples, confidence=confidence, seed=seed)[0]
 
 
 def roc_curve(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from crwm.errors import InputError
-from crwm.offline.auc import bootstrap_auc, rank_auc, roc_curve
+from crwm.offline.auc import bootstrap_aucs, rank_auc, roc_curve
 from crwm.offline.plot import plot_alignment
 from crwm.offline.score import TrajectoryScores
 
@@ -108,26 +108,34 @@ def alignment_report(
     t0 = time.perf_counter()
     auc = rank_auc(r, y)
     t1 = time.perf_counter()
-    ci = bootstrap_auc(r, y, n_resamples=n_bootstrap, confidence=confidence, seed=seed)
-    t2 = time.perf_counter()
     if np.ptp(r) == 0.0:
         warnings.append(
             f"R̄ is the same ({r[0]:.6g}) for every trajectory, so the AUC is 0.5 by ties: the reward does "
             "not distinguish these trajectories at all."
         )
-    components = []
+    finite, notes = {}, {}
     for name, values in scores.components.items():
         nonfinite = np.flatnonzero(scores.component_nonfinite[name])
         if nonfinite.size:
-            note = f"NaN or inf on {_named(scores, nonfinite, scores.component_nonfinite[name])}"
-            warnings.append(f"component {name!r}: {note}.")
-            components.append(ComponentAUC(name=name, auc=None, note=note))
+            notes[name] = f"NaN or inf on {_named(scores, nonfinite, scores.component_nonfinite[name])}"
+            warnings.append(f"component {name!r}: {notes[name]}.")
+        else:
+            finite[name] = values
+            if np.ptp(values) == 0.0:
+                notes[name] = "constant over all trajectories (AUC 0.5 by ties)"
+    # One set of resamples for R̄ and every component, so their intervals are comparable.
+    cis = bootstrap_aucs([r, *finite.values()], y, n_resamples=n_bootstrap, confidence=confidence, seed=seed)
+    ci, component_cis = cis[0], dict(zip(finite, cis[1:], strict=True))
+    t2 = time.perf_counter()
+    components = []
+    for name in scores.components:
+        if name not in finite:
+            components.append(ComponentAUC(name=name, auc=None, note=notes[name]))
             continue
-        c_ci = bootstrap_auc(values, y, n_resamples=n_bootstrap, confidence=confidence, seed=seed)
-        note = "constant over all trajectories (AUC 0.5 by ties)" if np.ptp(values) == 0.0 else None
+        values, c_ci = finite[name], component_cis[name]
         components.append(ComponentAUC(
             name=name, auc=rank_auc(values, y), ci_low=c_ci.low, ci_high=c_ci.high,
-            mean_success=float(values[y].mean()), mean_failure=float(values[~y].mean()), note=note,
+            mean_success=float(values[y].mean()), mean_failure=float(values[~y].mean()), note=notes.get(name),
         ))
     t3 = time.perf_counter()
     plot_path = None
@@ -138,10 +146,12 @@ def alignment_report(
     trajectories = []
     if include_trajectories:
         k = scores.keys
+        # Listed by (task, run_id, episode), whatever order the files or batches met them in.
+        order = sorted(range(len(k)), key=lambda i: (k.task[i], k.run_id[i], k.episode[i]))
         trajectories = [
             TrajectoryScore(trajectory=k.name(i), task=k.task[i], run_id=k.run_id[i], episode=k.episode[i],
                             success=bool(y[i]), mean_reward=float(r[i]), n_steps=int(scores.n_steps[i]))
-            for i in range(len(k))
+            for i in order
         ]
     return OfflineAUCReport(
         auc=auc, ci_low=ci.low, ci_high=ci.high, confidence=confidence, n_bootstrap=n_bootstrap, seed=seed,

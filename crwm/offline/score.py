@@ -7,7 +7,8 @@ into per-trajectory sums, so memory stays bounded by the batch whatever the numb
 from __future__ import annotations
 
 import ast
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from crwm.errors import InputError
 from crwm.task import REWARD_FUNCTION
 from crwm.trajectories.source import (
     DEFAULT_BATCH_STEPS,
+    StepBatch,
     TrajectoryKeys,
     iter_step_batches,
     observation_names,
@@ -46,6 +48,15 @@ def _run_reward(code: str, observations: dict[str, np.ndarray], timeout_s: float
 
     out = run_reward(code, observations, timeout_s=timeout_s)
     return out.total, out.components
+
+
+def _prefetched(batches: Iterator[StepBatch]) -> Iterator[StepBatch]:
+    """Read the next batch in a thread while the sandbox scores this one (Arrow releases the GIL)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(next, batches, None)
+        while (batch := pending.result()) is not None:
+            pending = pool.submit(next, batches, None)
+            yield batch
 
 
 class _Sums:
@@ -115,8 +126,8 @@ def score_trajectories(
     count = np.zeros(0, dtype=np.int64)
     last_t = np.zeros(0, dtype=np.int64)
     last_success = np.zeros(0, dtype=bool)
-    for batch in iter_step_batches(files, keys, names, success_key=success_key, task=task,
-                                   batch_steps=batch_steps):
+    batches = iter_step_batches(files, keys, names, success_key=success_key, task=task, batch_steps=batch_steps)
+    for batch in _prefetched(batches):
         n_rows, n = len(batch), len(keys)
         r, c = _run_reward(code, batch.observations, timeout_s)
         total.add(batch.trajectory, _as_steps("total", r, n_rows), n)

@@ -11,7 +11,7 @@ from crwm.errors import InputError
 from crwm.offline.report import OfflineAUCReport, alignment_report
 from crwm.offline.score import Progress, score_trajectories
 from crwm.trajectories.paths import step_table_files
-from crwm.trajectories.source import DEFAULT_BATCH_STEPS, tasks_in
+from crwm.trajectories.source import DEFAULT_BATCH_STEPS, tasks_by_file
 
 __all__ = ["OfflineAUCReport", "evaluate_offline_auc"]
 
@@ -48,7 +48,8 @@ def evaluate_offline_auc(
     if not isinstance(code, str) or not code.strip():
         raise InputError("code is empty; pass the source of a reward that defines compute_reward.")
     files = step_table_files(trajectories, allowed_roots)
-    tasks = tasks_in(files)
+    by_file = tasks_by_file(files)
+    tasks = sorted({t for ts in by_file.values() for t in ts})
     if task is None and len(tasks) > 1:
         raise InputError(
             f"{str(trajectories)!r} holds trajectories of {len(tasks)} tasks ({', '.join(tasks)}); "
@@ -56,6 +57,8 @@ def evaluate_offline_auc(
         )
     if task is not None and task not in tasks:
         raise InputError(f"no trajectories of task {task!r} in {str(trajectories)!r}; it holds {', '.join(tasks)}.")
+    if task is not None:
+        files = [f for f in files if task in by_file[f]]
     scores = score_trajectories(code, files, success_key=success_key, task=task, batch_steps=batch_steps,
                                 timeout_s=timeout_s, progress=progress)
     scored = time.perf_counter()

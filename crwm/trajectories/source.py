@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 from crwm.dataset import OBS, STEP_KEYS, VAR
 from crwm.errors import DatasetError, InputError
 
-DEFAULT_BATCH_STEPS = 131_072
+DEFAULT_BATCH_STEPS = 262_144  # ≈ 25 MB per 3-vector observation at float64
 
 
 @dataclass
@@ -30,18 +30,28 @@ class TrajectoryKeys:
         return len(self.task)
 
     def ids(self, task: pa.Array, run_id: pa.Array, episode: np.ndarray) -> np.ndarray:
-        """The trajectory number of every row; Python work is per distinct trajectory, not per row."""
-        t_enc = pc.dictionary_encode(task).combine_chunks() if isinstance(task, pa.ChunkedArray) else (
-            pc.dictionary_encode(task))
-        r_enc = pc.dictionary_encode(run_id).combine_chunks() if isinstance(run_id, pa.ChunkedArray) else (
-            pc.dictionary_encode(run_id))
-        t_codes = t_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
-        r_codes = r_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
-        triples = np.stack([t_codes, r_codes, episode.astype(np.int64)], axis=1)
-        uniq, inverse = np.unique(triples, axis=0, return_inverse=True)
+        """The trajectory number of every row; Python work is per run of equal keys, not per row."""
+        t_enc, r_enc = (pc.dictionary_encode(c) for c in (task, run_id))
+        if isinstance(t_enc, pa.ChunkedArray):
+            t_enc, r_enc = t_enc.combine_chunks(), r_enc.combine_chunks()
+        triples = np.stack([
+            t_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64),
+            r_enc.indices.to_numpy(zero_copy_only=False).astype(np.int64),
+            np.asarray(episode, dtype=np.int64),
+        ], axis=1)
+        if triples.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64)
+        # Step tables store a trajectory's steps together, so rows form a few runs of one key each.
+        starts = np.flatnonzero(np.r_[True, (triples[1:] != triples[:-1]).any(axis=1)])
+        if starts.size > triples.shape[0] // 8:
+            uniq, inverse = np.unique(triples, axis=0, return_inverse=True)
+            firsts, expand = uniq, lambda local: local[inverse.reshape(-1)]
+        else:
+            lengths = np.diff(np.r_[starts, triples.shape[0]])
+            firsts, expand = triples[starts], lambda local: np.repeat(local, lengths)
         t_names, r_names = t_enc.dictionary.to_pylist(), r_enc.dictionary.to_pylist()
-        local = np.empty(len(uniq), dtype=np.int64)
-        for k, (ti, ri, ep) in enumerate(uniq.tolist()):
+        local = np.empty(len(firsts), dtype=np.int64)
+        for k, (ti, ri, ep) in enumerate(firsts.tolist()):
             key = (t_names[ti], r_names[ri], int(ep))
             gid = self._index.get(key)
             if gid is None:
@@ -50,7 +60,7 @@ class TrajectoryKeys:
                 self.run_id.append(key[1])
                 self.episode.append(key[2])
             local[k] = gid
-        return local[inverse.reshape(-1)]
+        return expand(local)
 
     def name(self, i: int) -> str:
         return f"{self.task[i]}/{self.run_id[i]}/ep{self.episode[i]}"
@@ -75,14 +85,14 @@ def column_to_numpy(col: pa.Array | pa.ChunkedArray) -> np.ndarray:
         col = col.combine_chunks()
     if pa.types.is_fixed_size_list(col.type):
         k = col.type.list_size
-        return col.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(col), k)
+        return np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(len(col), k)
     if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
         lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False)
         if lengths.size and (lengths != lengths[0]).any():
             raise DatasetError("a list column has rows of different lengths; store vectors with one fixed size.")
         k = int(lengths[0]) if lengths.size else 0
-        return col.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(len(col), k)
-    return col.to_numpy(zero_copy_only=False).astype(np.float64)
+        return np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(len(col), k)
+    return np.asarray(col.to_numpy(zero_copy_only=False), dtype=np.float64)
 
 
 def success_column(schema: pa.Schema, success_key: str | None, where: str) -> str:
@@ -111,22 +121,45 @@ def check_step_schema(schema: pa.Schema, where: str) -> None:
         )
 
 
-def tasks_in(files: Sequence[Path]) -> list[str]:
-    """The distinct tasks over all files, read from the task column only."""
-    seen: set[str] = set()
+def tasks_by_file(files: Sequence[Path]) -> dict[Path, list[str]]:
+    """The distinct tasks in each file, read from the task column only."""
+    out: dict[Path, list[str]] = {}
     for f in files:
         pf = open_step_file(f)
         check_step_schema(pf.schema_arrow, str(f))
-        for batch in pf.iter_batches(columns=["task"], batch_size=DEFAULT_BATCH_STEPS):
-            seen.update(pc.unique(batch.column(0)).to_pylist())
-    return sorted(seen)
+        seen: set[str] = set()
+        for i in range(pf.num_row_groups):
+            seen.update(pc.unique(pf.read_row_group(i, columns=["task"]).column(0)).to_pylist())
+        out[f] = sorted(seen)
+    return out
 
 
 def open_step_file(f: Path) -> pq.ParquetFile:
     try:
-        return pq.ParquetFile(f)
+        return pq.ParquetFile(f, pre_buffer=False)
     except (pa.ArrowInvalid, OSError) as e:
         raise DatasetError(f"{str(f)!r} is not a readable Parquet step table ({e}).") from None
+
+
+def _bounded_batches(pf: pq.ParquetFile, columns: list[str], batch_steps: int) -> Iterator[pa.Table]:
+    """Batches of `batch_steps` rows read one row group at a time.
+
+    Arrow's whole-file batch iterator reads ahead over row groups (its peak grew with the file here);
+    row group by row group, memory stays within one row group plus one batch.
+    """
+    buffer: list[pa.RecordBatch] = []
+    rows = 0
+    for i in range(pf.num_row_groups):
+        for rb in pf.iter_batches(batch_size=batch_steps, row_groups=[i], columns=columns, use_threads=False):
+            buffer.append(rb)
+            rows += rb.num_rows
+            while rows >= batch_steps:
+                table = pa.Table.from_batches(buffer)
+                yield table.slice(0, batch_steps).combine_chunks()
+                rest = table.slice(batch_steps)
+                buffer, rows = rest.to_batches(), rest.num_rows
+    if rows:
+        yield pa.Table.from_batches(buffer).combine_chunks()
 
 
 def iter_step_batches(
@@ -139,7 +172,8 @@ def iter_step_batches(
 ) -> Iterator[StepBatch]:
     """Yield batches of at most `batch_steps` rows, reading only the columns needed.
 
-    Memory is bounded by the batch, whatever the size of the files; a trajectory may span batches.
+    Memory is bounded by one batch plus one Parquet row group, whatever the size of the files; a
+    trajectory may span batches.
     """
     for f in files:
         pf = open_step_file(f)
@@ -153,7 +187,7 @@ def iter_step_batches(
             )
         succ = success_column(schema, success_key, str(f))
         columns = list(dict.fromkeys([*STEP_KEYS, succ, *(OBS + o for o in observations)]))
-        for batch in pf.iter_batches(columns=columns, batch_size=batch_steps):
+        for batch in _bounded_batches(pf, columns, batch_steps):
             if task is not None:
                 batch = batch.filter(pc.equal(batch.column("task"), task))
                 if batch.num_rows == 0:
