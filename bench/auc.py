@@ -135,8 +135,8 @@ def main() -> int:
 
     args.data.mkdir(parents=True, exist_ok=True)
     n, T = args.trajectories, args.steps
-    big, small = args.data / f"push_{n}x{T}.parquet", args.data / f"push_{n // 10}x{T}.parquet"
-    for path, k in ((big, n), (small, n // 10)):
+    big, half, small = (args.data / f"push_{k}x{T}.parquet" for k in (n, n // 2, n // 10))
+    for path, k in ((big, n), (half, n // 2), (small, n // 10)):
         if not path.exists():
             t0 = time.perf_counter()
             write_dataset(path, k, T)
@@ -168,7 +168,7 @@ def main() -> int:
     assert abs(a - b) < 1e-12, (a, b)
     t_ours, t_peer = statistics.median(ours), statistics.median(peer)
 
-    mem_big, mem_small = measure_memory(big, batch_steps), measure_memory(small, batch_steps)
+    mem_big, mem_half = measure_memory(big, batch_steps), measure_memory(half, batch_steps)
     data_mb = report.n_steps * 12 * 8 / 2**20  # the four 3-vectors as float64, if held at once
 
     t = report.timings_s
@@ -184,14 +184,14 @@ def main() -> int:
           + ", ".join(f"{c.name} {c.auc:.3f}" for c in report.components))
     print(f"  AUC step on the same {means.size} R̄: rank_auc {t_ours * 1e3:.3f} ms vs sklearn roc_auc_score "
           f"{t_peer * 1e3:.3f} ms → {t_peer / t_ours:.1f}× (same value {a:.6f})")
-    for name, m, steps in (("10×", mem_big, report.n_steps), ("1×", mem_small, report.n_steps // 10)):
+    for name, m, steps in (("all", mem_big, report.n_steps), ("half", mem_half, report.n_steps // 2)):
         print(f"  peak memory of one evaluation of {steps:,} steps ({name} data): numpy {m['numpy_peak_mb']:.0f} MiB"
               f" + Arrow pool {m['arrow_peak_mb']:.0f} MiB (process RSS peak {m['rss_peak_mb']:.0f} MiB)")
     peak_big = mem_big["numpy_peak_mb"] + mem_big["arrow_peak_mb"]
-    peak_small = mem_small["numpy_peak_mb"] + mem_small["arrow_peak_mb"]
+    peak_half = mem_half["numpy_peak_mb"] + mem_half["arrow_peak_mb"]
     print(f"  observations of all steps held at once would take {data_mb:.0f} MiB; the streaming peak is "
-          f"{peak_big:.0f} MiB ({peak_big / data_mb:.2f}× that) and {peak_big / peak_small:.2f}× the peak on "
-          "10× less data")
+          f"{peak_big:.0f} MiB ({peak_big / data_mb:.2f}× that) and {peak_big / peak_half:.2f}× the peak on "
+          "half the data (bounded: ≈1×)")
     return 0
 
 

@@ -6,6 +6,7 @@ from random actions. Each step stores what the task adapter reports (observation
 components, score, success) and the environment's own dense reward (`env_reward`, −distance to the goal).
 
     python -m crwm.trajectories.record --out crwm/data/trajectories
+    python -m crwm.trajectories.record --out crwm/data/trajectories --report   # AUC per task and component
 """
 
 from __future__ import annotations
@@ -262,14 +263,60 @@ def _table(task: str, kept: list[tuple[str, int, list[dict]]]) -> pa.Table:
     return table.append_column("env_reward", pa.array([s["env_reward"] for *_, s in rows], pa.float64()))
 
 
+def component_aucs(path: Path) -> dict[str, float]:
+    """AUC of each recorded component's per-trajectory mean, signed by its pool sense (costs negated)."""
+    import pyarrow.parquet as pq
+
+    from crwm.dataset import VAR
+    from crwm.offline.auc import rank_auc
+    from crwm.pool import load_pool
+
+    pool = load_pool()
+    d = pq.read_table(path).to_pydict()
+    keys = list(zip(d["run_id"], d["episode"], strict=True))
+    index = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+    traj = np.array([index[k] for k in keys])
+    t = np.asarray(d["t"])
+    last = np.zeros(len(index), dtype=np.int64) - 1
+    success = np.zeros(len(index), dtype=bool)
+    for j, tt, s in zip(traj, t, d["success"], strict=True):
+        if tt > last[j]:
+            last[j], success[j] = tt, s
+    steps = np.bincount(traj)
+    out = {}
+    for col in (c for c in d if c.startswith(VAR)):
+        name = col[len(VAR):]
+        sign = -1.0 if pool.get(name).sense == "cost" else 1.0
+        out[name] = rank_auc(sign * np.bincount(traj, weights=np.asarray(d[col], float)) / steps, success)
+    return out
+
+
+def report(directory: Path) -> None:
+    """Print, per task, the AUC of the environment's dense reward (scored in the sandbox) and of each component."""
+    from crwm.tools.auc import evaluate_offline_auc
+
+    for path in sorted(directory.glob("*.parquet")):
+        task = path.stem
+        r = evaluate_offline_auc(ENV_DENSE_REWARD[task], path.name, allowed_roots=[directory])
+        print(f"{task}: env dense reward AUC {r.auc:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}] "
+              f"({r.n_success}+{r.n_failure} trajectories, {r.n_pairs} pairs)")
+        for name, auc in sorted(component_aucs(path).items(), key=lambda kv: -kv[1]):
+            print(f"    {name:<26} {auc:.3f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="directory for <task>.parquet step tables")
+    parser.add_argument("--report", action="store_true",
+                        help="do not record: print the AUCs of the step tables already in --out")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--n-success", type=int, default=25)
     parser.add_argument("--n-failure", type=int, default=25)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.report:
+        report(args.out)
+        return 0
     for task in args.tasks:
         table = record_task(task, args.n_success, args.n_failure, args.seed)
         path = write_table(table, args.out / f"{task}.parquet")
