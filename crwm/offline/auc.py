@@ -72,7 +72,9 @@ class BootstrapCI:
 def _class_counts(rng: np.random.Generator, n: int, b: int) -> np.ndarray:
     """(n, b) counts: how often each of n items is drawn in each of b resamples of n draws with replacement."""
     dtype = np.int32 if n * b < 2**31 else np.int64
-    draws = rng.integers(0, n, size=(b, n), dtype=dtype) * dtype(b) + np.arange(b, dtype=dtype)[:, None]
+    draws = rng.integers(0, n, size=(b, n), dtype=dtype)
+    draws *= b
+    draws += np.arange(b, dtype=draws.dtype).reshape(b, 1)
     return np.bincount(draws.ravel(), minlength=n * b).reshape(n, b)
 
 

@@ -59,8 +59,9 @@ def trajectory_table(tr: Trajectory) -> pa.Table:
     if success.size != T:
         raise InputError(f"trajectory {tr.episode}: {success.size} success values for {T} steps; give one per step.")
     table = make_step_table(
-        task=[tr.task] * T, run_id=[tr.run_id] * T, episode=np.full(T, tr.episode), t=np.arange(T),
-        variables={"success": success.astype(np.float64)}, score=success.astype(np.float64), success=success,
+        task=[tr.task] * T, run_id=[tr.run_id] * T, episode=[tr.episode] * T, t=list(range(T)),
+        variables={"success": success.astype(np.float64)}, score=success.astype(np.float64).tolist(),
+        success=success.tolist(),
         observations={k: np.asarray(v, dtype=np.float64) for k, v in tr.observations.items()},
     )
     if tr.reward is not None:

@@ -146,7 +146,7 @@ def pick_place_controller(mode: str, rng: np.random.Generator) -> Controller:
     amp = rng.uniform(0.03, 0.05)
     phase = ["above"]
     closed_for = [0]
-    carry_start = [None]
+    carry_start: list[float | None] = [None]
 
     def act(s: State) -> np.ndarray:
         assert s.obj is not None
@@ -168,7 +168,7 @@ def pick_place_controller(mode: str, rng: np.random.Generator) -> Controller:
             closed_for[0] += 1
             if closed_for[0] >= 3:
                 phase[0] = "carry"
-                carry_start[0] = np.linalg.norm(goal - s.obj)
+                carry_start[0] = float(np.linalg.norm(goal - s.obj))
             return np.r_[0.0, 0.0, 0.0, -1.0]
         if phase[0] == "carry":
             remaining = np.linalg.norm(goal - s.obj)
