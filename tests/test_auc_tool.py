@@ -55,7 +55,8 @@ def test_env_dense_reward_scored_in_the_sandbox_matches_the_recorded_reward(task
 
 
 def test_components_are_scored_separately_and_the_picture_is_written(tmp_path: Path) -> None:
-    report = evaluate_offline_auc(STAGED, PUSH, n_bootstrap=300, seed=3, plot=tmp_path / "push.png")
+    report = evaluate_offline_auc(STAGED, PUSH, n_bootstrap=300, seed=3, plot=tmp_path / "push.png",
+                                  allowed_roots=[fixture_dir(), tmp_path])
     by = {c.name: c for c in report.components}
     assert set(by) == {"reach", "place", "speed"}
     place, y = per_trajectory(pq.read_table(fixture_dir() / PUSH), "env_reward")
@@ -119,6 +120,14 @@ def test_paths_outside_the_allowed_roots_and_unknown_observations_are_refused(tm
         evaluate_offline_auc(STAGED, str(fixture_dir() / PUSH), allowed_roots=[tmp_path])
     with pytest.raises(InputError, match=r"reads \['fingertip_pos'\]"):
         evaluate_offline_auc("def compute_reward(fingertip_pos):\n    return fingertip_pos[:, 0], {}\n", PUSH)
+
+
+def test_the_picture_is_written_only_inside_the_allowed_roots(tmp_path: Path) -> None:
+    roots = [fixture_dir(), tmp_path]
+    for plot in ("/etc/roc.png", fixture_dir() / "roc.png", tmp_path / ".." / "roc.png"):
+        with pytest.raises(InputError, match="outside the writable allowed directories"):
+            evaluate_offline_auc(STAGED, PUSH, plot=plot, allowed_roots=roots)
+    assert not (fixture_dir() / "roc.png").exists()
 
 
 def test_cli_prints_the_numbers_and_writes_plot_and_json(tmp_path: Path, capsys, monkeypatch) -> None:

@@ -37,21 +37,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from crwm.tools.auc import evaluate_offline_auc
-    from crwm.trajectories.paths import step_table_files
+    from crwm.trajectories.paths import default_roots, step_table_files
     from crwm.trajectories.source import open_step_file
 
     if not args.reward.is_file():
         raise InputError(f"reward file {str(args.reward)!r} does not exist; pass a .py file with compute_reward.")
     code = args.reward.read_text()
     plot = None if args.no_plot else (args.plot or Path(f"{args.reward.stem}.auc.png"))
-    files = step_table_files(args.trajectories, args.allow_dir)
+    roots = args.allow_dir
+    if args.plot is not None:
+        # A path typed on one's own command line is allowed; the default roots stay for the trajectories.
+        roots = [*(roots or default_roots()), args.plot.expanduser().resolve().parent]
+    files = step_table_files(args.trajectories, roots)
     total = sum(open_step_file(f).metadata.num_rows for f in files)
     console = Console()
     with Progress(TextColumn("scoring steps"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=True) as bar:
         job = bar.add_task("score", total=total)
         report = evaluate_offline_auc(
-            code, args.trajectories, success_key=args.success_key, task=args.task, allowed_roots=args.allow_dir,
+            code, args.trajectories, success_key=args.success_key, task=args.task, allowed_roots=roots,
             n_bootstrap=args.bootstrap, confidence=args.confidence, seed=args.seed, plot=plot,
             progress=lambda n: bar.advance(job, n),
         )

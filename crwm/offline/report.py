@@ -83,7 +83,7 @@ def alignment_report(
     include_trajectories: bool = True,
 ) -> OfflineAUCReport:
     """Refuse what would mislead, then measure. Raises InputError for non-finite rewards or a missing class."""
-    warnings: list[str] = []
+    warnings: list[str] = list(scores.warnings)
     bad = np.flatnonzero(scores.nonfinite)
     if bad.size:
         raise InputError(

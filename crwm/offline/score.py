@@ -42,12 +42,13 @@ def reward_inputs(code: str) -> list[str] | None:
     raise InputError(f"reward code defines no top-level `{REWARD_FUNCTION}`; define it (see crwm.task).")
 
 
-def _run_reward(code: str, observations: dict[str, np.ndarray], timeout_s: float) -> tuple[np.ndarray, dict]:
+def _run_reward(code: str, observations: dict[str, np.ndarray],
+                timeout_s: float) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
     # Imported here so the AUC math and converters work without the sandbox's worker being started.
     from crwm.sandbox import run_reward
 
     out = run_reward(code, observations, timeout_s=timeout_s)
-    return out.total, out.components
+    return out.total, out.components, list(out.warnings)
 
 
 def _prefetched(batches: Iterator[StepBatch]) -> Iterator[StepBatch]:
@@ -87,6 +88,7 @@ class TrajectoryScores:
     nonfinite: np.ndarray
     components: dict[str, np.ndarray] = field(default_factory=dict)
     component_nonfinite: dict[str, np.ndarray] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
 
 def _as_steps(name: str, x: object, n: int) -> np.ndarray:
@@ -126,10 +128,12 @@ def score_trajectories(
     count = np.zeros(0, dtype=np.int64)
     last_t = np.zeros(0, dtype=np.int64)
     last_success = np.zeros(0, dtype=bool)
+    sandbox_warnings: dict[str, None] = {}
     batches = iter_step_batches(files, keys, names, success_key=success_key, task=task, batch_steps=batch_steps)
     for batch in _prefetched(batches):
         n_rows, n = len(batch), len(keys)
-        r, c = _run_reward(code, batch.observations, timeout_s)
+        r, c, said = _run_reward(code, batch.observations, timeout_s)
+        sandbox_warnings.update(dict.fromkeys(said))
         total.add(batch.trajectory, _as_steps("total", r, n_rows), n)
         if comps and set(c) != set(comps):
             raise InputError(
@@ -166,4 +170,5 @@ def score_trajectories(
         nonfinite=total.bad,
         components={k: s.values / steps for k, s in comps.items()},
         component_nonfinite={k: s.bad for k, s in comps.items()},
+        warnings=[f"sandbox: {w}" for w in sandbox_warnings],
     )

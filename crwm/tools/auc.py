@@ -5,12 +5,11 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 from crwm.errors import InputError
 from crwm.offline.report import OfflineAUCReport, alignment_report
 from crwm.offline.score import Progress, score_trajectories
-from crwm.trajectories.paths import step_table_files
+from crwm.trajectories.paths import output_path, step_table_files
 from crwm.trajectories.source import DEFAULT_BATCH_STEPS, tasks_by_file
 
 __all__ = ["OfflineAUCReport", "evaluate_offline_auc"]
@@ -40,7 +39,7 @@ def evaluate_offline_auc(
         value at the last step.
     task: which task's trajectories to use when the files hold several.
     n_bootstrap, confidence, seed: the per-class bootstrap interval of the AUC.
-    plot: where to write the ROC + histogram PNG (none when omitted).
+    plot: where to write the ROC + histogram PNG (none when omitted); it must lie inside an allowed root.
     include_trajectories: list R̄ of every trajectory in the report.
     batch_steps: steps per sandbox call; bounds memory while streaming.
     """
@@ -48,6 +47,7 @@ def evaluate_offline_auc(
     if not isinstance(code, str) or not code.strip():
         raise InputError("code is empty; pass the source of a reward that defines compute_reward.")
     files = step_table_files(trajectories, allowed_roots)
+    plot_path = output_path(plot, allowed_roots) if plot is not None else None
     by_file = tasks_by_file(files)
     tasks = sorted({t for ts in by_file.values() for t in ts})
     if task is None and len(tasks) > 1:
@@ -64,7 +64,7 @@ def evaluate_offline_auc(
     scored = time.perf_counter()
     report = alignment_report(
         scores, n_bootstrap=n_bootstrap, confidence=confidence, seed=seed,
-        plot=Path(plot) if plot is not None else None, task=task or (tasks[0] if tasks else None),
+        plot=plot_path, task=task or (tasks[0] if tasks else None),
         success_key=success_key, sources=[str(f) for f in files], include_trajectories=include_trajectories,
     )
     report.timings_s.update(score=scored - start, total=time.perf_counter() - start)

@@ -22,7 +22,7 @@ def default_roots() -> list[Path]:
     return [fixture_dir(), Path.cwd()]
 
 
-def _inside(path: Path, root: Path) -> bool:
+def is_inside(path: Path, root: Path) -> bool:
     return path == root or root in path.parents
 
 
@@ -40,7 +40,7 @@ def resolve_path(path: str | os.PathLike[str], roots: Sequence[str | os.PathLike
     for c in candidates:
         real = c.resolve()
         if real.exists():
-            if not any(_inside(real, root) for root in allowed):
+            if not any(is_inside(real, root) for root in allowed):
                 raise InputError(
                     f"trajectory path {str(path)!r} resolves to {str(real)!r}, outside the allowed "
                     f"directories {[str(r) for r in allowed]}; move the file there or allow its directory."
@@ -51,6 +51,21 @@ def resolve_path(path: str | os.PathLike[str], roots: Sequence[str | os.PathLike
         f"{[str(r) for r in allowed]}; check the name (packaged fixtures: "
         f"{', '.join(sorted(q.name for q in fixture_dir().glob('*' + STEP_TABLE_SUFFIX)))})."
     )
+
+
+def output_path(path: str | os.PathLike[str], roots: Sequence[str | os.PathLike[str]] | None = None) -> Path:
+    """Where to write an output file (a plot): inside an allowed root, never inside the packaged fixtures."""
+    allowed = [Path(r).resolve() for r in (default_roots() if roots is None else roots)]
+    writable = [r for r in allowed if r != fixture_dir().resolve()]
+    p = Path(path).expanduser()
+    p = p if p.is_absolute() else Path.cwd() / p
+    parent = p.parent.resolve()
+    if not any(is_inside(parent, root) for root in writable):
+        raise InputError(
+            f"output path {str(path)!r} is outside the writable allowed directories "
+            f"{[str(r) for r in writable]}; write it inside one of them or allow its directory."
+        )
+    return parent / p.name
 
 
 def step_table_files(path: str | os.PathLike[str], roots: Sequence[str | os.PathLike[str]] | None = None) -> list[Path]:
@@ -66,7 +81,7 @@ def step_table_files(path: str | os.PathLike[str], roots: Sequence[str | os.Path
     out = []
     for f in files:
         rf = f.resolve()
-        if not any(_inside(rf, root) for root in allowed):
+        if not any(is_inside(rf, root) for root in allowed):
             raise InputError(f"{str(f)!r} links to {str(rf)!r}, outside the allowed directories; remove the link.")
         out.append(rf)
     return out
