@@ -113,7 +113,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=10_000)
     parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch-steps", type=int, default=None)
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "crwm-bench-auc")
     parser.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
@@ -147,13 +147,13 @@ def main() -> int:
     t0 = time.perf_counter()
     evaluate_offline_auc(REWARD, small.name, allowed_roots=roots, n_bootstrap=10, include_trajectories=False)
     cold = time.perf_counter() - t0
-    walls, report = [], None
+    walls, reports = [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        report = evaluate_offline_auc(REWARD, big.name, allowed_roots=roots, batch_steps=batch_steps)
+        reports.append(evaluate_offline_auc(REWARD, big.name, allowed_roots=roots, batch_steps=batch_steps))
         walls.append(time.perf_counter() - t0)
-    assert report is not None
     warm = statistics.median(walls)
+    report = reports[walls.index(warm)] if warm in walls else reports[-1]
 
     means = np.array([t.mean_reward for t in report.trajectories])
     labels = np.array([t.success for t in report.trajectories])
@@ -172,13 +172,14 @@ def main() -> int:
     data_mb = report.n_steps * 12 * 8 / 2**20  # the four 3-vectors as float64, if held at once
 
     t = report.timings_s
-    print(f"\n{n} trajectories × {T} steps = {report.n_steps:,} steps, {report.n_success} successes / "
+    print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+          f"{n} trajectories × {T} steps = {report.n_steps:,} steps, {report.n_success} successes / "
           f"{report.n_failure} failures, batch {batch_steps:,} steps, 1 torch thread")
     print(f"  evaluate_offline_auc warm: {warm:.2f} s (median of {args.repeats}: "
           f"{', '.join(f'{w:.2f}' for w in walls)}) — goal ≤ 10 s: {'met' if warm <= 10 else 'NOT met'}")
     print(f"    read + score in sandbox {t['score']:.2f} s ({report.n_steps / t['score'] / 1e6:.2f} M steps/s), "
-          f"AUC {t['auc'] * 1e3:.2f} ms, bootstrap ×{report.n_bootstrap} {t['bootstrap']:.2f} s, "
-          f"3 component AUCs + CIs {t['components']:.2f} s")
+          f"AUC {t['auc'] * 1e3:.2f} ms, bootstrap ×{report.n_bootstrap} for R̄ and 3 components {t['bootstrap']:.2f} s, "
+          f"3 component AUCs {t['components']:.2f} s (breakdown of the median run)")
     print(f"  cold first call (sandbox start + {n // 10 * T:,} steps): {cold:.2f} s")
     print(f"  AUC = {report.auc:.4f} [{report.ci_low:.4f}, {report.ci_high:.4f}]; components "
           + ", ".join(f"{c.name} {c.auc:.3f}" for c in report.components))

@@ -158,7 +158,10 @@ def read_maniskill(h5_path: str | Path, json_path: str | Path | None = None, tas
     `success[t]` and `rewards[t]`. Without per-step `success` the episode's `success` from the JSON
     labels its last step.
     """
-    import h5py
+    try:
+        import h5py
+    except ImportError:
+        raise InputError("reading ManiSkill .h5 files needs h5py: pip install 'crwm[maniskill]' (or h5py).") from None
 
     h5_path = Path(h5_path)
     json_path = Path(json_path) if json_path is not None else h5_path.with_suffix(".json")
