@@ -178,8 +178,8 @@ def main() -> int:
     print(f"  evaluate_offline_auc warm: {warm:.2f} s (median of {args.repeats}: "
           f"{', '.join(f'{w:.2f}' for w in walls)}) — goal ≤ 10 s: {'met' if warm <= 10 else 'NOT met'}")
     print(f"    read + score in sandbox {t['score']:.2f} s ({report.n_steps / t['score'] / 1e6:.2f} M steps/s), "
-          f"AUC {t['auc'] * 1e3:.2f} ms, bootstrap ×{report.n_bootstrap} for R̄ and 3 components {t['bootstrap']:.2f} s, "
-          f"3 component AUCs {t['components']:.2f} s (breakdown of the median run)")
+          f"AUC {t['auc'] * 1e3:.2f} ms, bootstrap ×{report.n_bootstrap} for R̄ and 3 components "
+          f"{t['bootstrap']:.2f} s, 3 component AUCs {t['components']:.2f} s (breakdown of the median run)")
     print(f"  cold first call (sandbox start + {n // 10 * T:,} steps): {cold:.2f} s")
     print(f"  AUC = {report.auc:.4f} [{report.ci_low:.4f}, {report.ci_high:.4f}]; components "
           + ", ".join(f"{c.name} {c.auc:.3f}" for c in report.components))
