@@ -21,6 +21,7 @@ COMMANDS = (
     "crwm.commands.validate",
     "crwm.commands.distill",
     "crwm.commands.auc",
+    "crwm.commands.trajectories",
 )
 
 

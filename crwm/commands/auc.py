@@ -13,10 +13,6 @@ from crwm.errors import InputError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `crwm auc` and its companion `crwm trajectories` (the data it reads)."""
-    from crwm.commands import trajectories
-
-    trajectories.register(subparsers)
     p = subparsers.add_parser("auc", help="offline AUC of a reward on recorded successful vs failed trajectories")
     p.add_argument("reward", type=Path, help="Python file defining compute_reward")
     p.add_argument("--trajectories", required=True,
