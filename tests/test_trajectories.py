@@ -209,3 +209,18 @@ def test_fixture_success_and_dense_reward_agree_with_the_physics(task: str) -> N
     # Near misses, not random flailing: every failure is a named mode of the scripted controller.
     runs = set(table.column("run_id").to_pylist())
     assert "scripted" in runs and runs - {"scripted"} <= {"offset_goal", "early_stop", "wiggle", "push_past", "drop"}
+
+
+def test_cli_info_and_convert(tmp_path: Path, capsys, monkeypatch) -> None:
+    from crwm.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["trajectories", "info", "FetchPush-v4.parquet"]) == 0
+    out = capsys.readouterr().out
+    assert "FetchPush-v4" in out and "object_pos[3]" in out and "2500" in out
+    src = tmp_path / "runs.npz"
+    np.savez(src, grip_pos=np.zeros((3, 5, 3)), success=np.array([True, False, True]))
+    assert main(["trajectories", "convert", "runs.npz", "--out", "steps.parquet", "--task", "FetchReach-v4"]) == 0
+    assert "3 trajectories, 15 steps, 2 successful" in capsys.readouterr().out
+    assert main(["trajectories", "info", "steps.parquet"]) == 0
+    assert main(["trajectories", "info", "/etc"]) == 2
