@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from crwm.tools.auc import OfflineAUCReport, evaluate_offline_auc
 from crwm.tools.components import ComponentList, list_components
 from crwm.tools.graph import GraphQuery, query_causal_graph
 from crwm.tools.validate import ValidationReport, validate_reward_code
@@ -9,7 +10,9 @@ from crwm.tools.validate import ValidationReport, validate_reward_code
 __all__ = [
     "ComponentList",
     "GraphQuery",
+    "OfflineAUCReport",
     "ValidationReport",
+    "evaluate_offline_auc",
     "list_components",
     "query_causal_graph",
     "validate_reward_code",
