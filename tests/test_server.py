@@ -10,14 +10,14 @@ from typing import Any
 import anyio
 import pytest
 from mcp import Client
-from server_artifact import SPURIOUS, VALID, make_artifact
 
 from crwm.server.server import MAX_CODE_CHARS, ServerConfig, create_server
 from crwm.tools.model import SYNTHETIC_WARNING
+from tests.server_artifact import SPURIOUS, VALID, make_artifact
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def push_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_artifact(tmp_path_factory.mktemp("crwm") / "crwm.json")
 
 
@@ -29,11 +29,11 @@ def with_client(config: ServerConfig, body: Callable[[Client], Awaitable[Any]]) 
     return anyio.run(main)
 
 
-def test_tools_are_listed_read_only_with_output_schemas(artifact: Path) -> None:
+def test_tools_are_listed_read_only_with_output_schemas(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         return (await c.list_tools()).tools
 
-    tools = {t.name: t for t in with_client(ServerConfig(model=artifact), body)}
+    tools = {t.name: t for t in with_client(ServerConfig(model=push_model), body)}
     assert {"list_components", "query_causal_graph", "synthesize_reward"} <= set(tools)
     for t in tools.values():
         assert t.annotations is not None and t.annotations.read_only_hint is True
@@ -43,7 +43,7 @@ def test_tools_are_listed_read_only_with_output_schemas(artifact: Path) -> None:
     assert "format" in tools["query_causal_graph"].input_schema["properties"]
 
 
-def test_list_components_filters_by_category_task_and_query(artifact: Path) -> None:
+def test_list_components_filters_by_category_task_and_query(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         every = await c.call_tool("list_components", {})
         contact = await c.call_tool("list_components", {"category": "contact"})
@@ -51,7 +51,7 @@ def test_list_components_filters_by_category_task_and_query(artifact: Path) -> N
         found = await c.call_tool("list_components", {"query": "object goal distance"})
         return every, contact, push, found
 
-    every, contact, push, found = with_client(ServerConfig(model=artifact), body)
+    every, contact, push, found = with_client(ServerConfig(model=push_model), body)
     assert not every.is_error and every.structured_content["total_in_pool"] == 50
     assert len(every.structured_content["components"]) == 50
     assert {c["category"] for c in contact.structured_content["components"]} == {"contact"}
@@ -60,11 +60,11 @@ def test_list_components_filters_by_category_task_and_query(artifact: Path) -> N
     assert [c["name"] for c in found.structured_content["components"]][0] == "object_goal_distance"
 
 
-def test_query_causal_graph_for_a_task_gives_split_prompt_and_the_synthetic_warning(artifact: Path) -> None:
+def test_query_causal_graph_for_a_task_gives_split_prompt_and_the_synthetic_warning(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         return await c.call_tool("query_causal_graph", {"task": "FetchPush-v4", "format": "json"})
 
-    r = with_client(ServerConfig(model=artifact), body)
+    r = with_client(ServerConfig(model=push_model), body)
     assert not r.is_error
     q = r.structured_content
     assert set(q["valid"]) == set(VALID)
@@ -79,7 +79,7 @@ def test_query_causal_graph_for_a_task_gives_split_prompt_and_the_synthetic_warn
     assert q["provenance"] == "synthetic" and SYNTHETIC_WARNING in q["warnings"]
 
 
-def test_query_causal_graph_normalizes_names_and_formats_mermaid(artifact: Path) -> None:
+def test_query_causal_graph_normalizes_names_and_formats_mermaid(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         return await c.call_tool(
             "query_causal_graph",
@@ -91,7 +91,7 @@ def test_query_causal_graph_normalizes_names_and_formats_mermaid(artifact: Path)
             },
         )
 
-    q = with_client(ServerConfig(model=artifact), body).structured_content
+    q = with_client(ServerConfig(model=push_model), body).structured_content
     mapped = {m["name"]: m["component"] for m in q["names"]}
     assert mapped["cube_goal_dist"] == "object_goal_distance"
     assert q["valid"] == ["object_goal_distance"] and q["spurious"] == ["object_velocity"]
@@ -100,18 +100,18 @@ def test_query_causal_graph_normalizes_names_and_formats_mermaid(artifact: Path)
     assert q["triplets"] == [] and "Push a cube to a goal." in q["task_prompt"]
 
 
-def test_synthesize_reward_through_the_server_drops_spurious_terms(artifact: Path) -> None:
+def test_synthesize_reward_through_the_server_drops_spurious_terms(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         return await c.call_tool("synthesize_reward", {"task": "FetchPush-v4"})
 
-    s = with_client(ServerConfig(model=artifact), body).structured_content
+    s = with_client(ServerConfig(model=push_model), body).structured_content
     assert {t["component"] for t in s["terms"]} == set(VALID)
     body = s["code"].split("def compute_reward")[1]
     assert "object_velp" not in s["observations_used"] and "object_velocity" not in body.split("):", 1)[1]
     assert SYNTHETIC_WARNING in s["warnings"]
 
 
-def test_prompts_render_the_templates_for_a_task(artifact: Path) -> None:
+def test_prompts_render_the_templates_for_a_task(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         listed = (await c.list_prompts()).prompts
         causal = await c.get_prompt("causal_reward_design", {"task": "FetchReach-v4"})
@@ -121,7 +121,7 @@ def test_prompts_render_the_templates_for_a_task(artifact: Path) -> None:
         zero = await c.get_prompt("zero_shot_reward_design", {"task": "FetchReach-v4"})
         return listed, causal, subset, zero
 
-    listed, causal, subset, zero = with_client(ServerConfig(model=artifact), body)
+    listed, causal, subset, zero = with_client(ServerConfig(model=push_model), body)
     assert {p.name for p in listed} == {"causal_reward_design", "zero_shot_reward_design"}
     args = {a.name: a.required for p in listed if p.name == "causal_reward_design" for a in p.arguments}
     assert args == {"task": True, "components": False}
@@ -133,7 +133,7 @@ def test_prompts_render_the_templates_for_a_task(artifact: Path) -> None:
     assert "def compute_reward(grip_pos" in zero.messages[1].content.text
 
 
-def test_resources_serve_graph_mermaid_components_tasks_and_templates(artifact: Path, tmp_path: Path) -> None:
+def test_resources_serve_graph_mermaid_components_tasks_and_templates(push_model: Path, tmp_path: Path) -> None:
     (tmp_path / "task.j2").write_text("custom task prompt for {{ task_id }}\n")
 
     async def body(c: Client) -> Any:
@@ -142,7 +142,7 @@ def test_resources_serve_graph_mermaid_components_tasks_and_templates(artifact: 
         prompt = await c.get_prompt("causal_reward_design", {"task": "FetchReach-v4"})
         return uris, read, prompt
 
-    uris, read, prompt = with_client(ServerConfig(model=artifact, templates=tmp_path), body)
+    uris, read, prompt = with_client(ServerConfig(model=push_model, templates=tmp_path), body)
     for uri in ("crwm://graph", "crwm://graph.mermaid", "crwm://components", "crwm://tasks", "crwm://templates/task"):
         assert uri in uris
     graph = json.loads(read["crwm://graph"].text)
@@ -155,7 +155,7 @@ def test_resources_serve_graph_mermaid_components_tasks_and_templates(artifact: 
     assert prompt.messages[1].content.text == "custom task prompt for FetchReach-v4\n"
 
 
-def test_bad_arguments_are_tool_errors_that_say_what_to_do(artifact: Path) -> None:
+def test_bad_arguments_are_tool_errors_that_say_what_to_do(push_model: Path) -> None:
     cases = [
         ("list_components", {"category": "nope"}, "choose one of"),
         ("list_components", {"category": 5}, "category"),
@@ -176,14 +176,14 @@ def test_bad_arguments_are_tool_errors_that_say_what_to_do(artifact: Path) -> No
         out.append(await c.call_tool("list_components", {"category": "grasp"}))
         return out
 
-    results = with_client(ServerConfig(model=artifact), body)
+    results = with_client(ServerConfig(model=push_model), body)
     for (name, args, needle), r in zip(cases, results, strict=False):
         assert r.is_error, (name, args)
         assert needle in r.content[0].text, (name, r.content[0].text)
     assert not results[-1].is_error and results[-1].structured_content["components"]
 
 
-def test_oversized_arguments_are_refused_and_the_server_keeps_answering(artifact: Path) -> None:
+def test_oversized_arguments_are_refused_and_the_server_keeps_answering(push_model: Path) -> None:
     async def body(c: Client) -> Any:
         big_query = await c.call_tool("list_components", {"query": "x" * 20_000})
         big_space = await c.call_tool("query_causal_graph", {"observation_space": {f"o{i}": [3] for i in range(500)}})
@@ -191,7 +191,7 @@ def test_oversized_arguments_are_refused_and_the_server_keeps_answering(artifact
         after = await c.call_tool("query_causal_graph", {"task": "FetchReach-v4"})
         return big_query, big_space, huge_dim, after
 
-    big_query, big_space, huge_dim, after = with_client(ServerConfig(model=artifact), body)
+    big_query, big_space, huge_dim, after = with_client(ServerConfig(model=push_model), body)
     assert big_query.is_error and "at most 10000 characters" in big_query.content[0].text
     assert big_space.is_error and "observation_space" in big_space.content[0].text
     assert huge_dim.is_error
@@ -207,7 +207,7 @@ def test_missing_artifact_is_a_tool_error_naming_the_fix(tmp_path: Path) -> None
     assert r.is_error and "does not exist" in r.content[0].text and "crwm distill" in r.content[0].text
 
 
-def test_fifty_concurrent_calls_get_their_own_answers(artifact: Path) -> None:
+def test_fifty_concurrent_calls_get_their_own_answers(push_model: Path) -> None:
     names = [c for c in VALID + SPURIOUS]
     calls: list[tuple[str, dict[str, Any], Callable[[dict[str, Any]], bool]]] = []
     for i in range(50):
@@ -252,17 +252,17 @@ def test_fifty_concurrent_calls_get_their_own_answers(artifact: Path) -> None:
                 tg.start_soon(one, i)
         return results
 
-    results = with_client(ServerConfig(model=artifact), body)
+    results = with_client(ServerConfig(model=push_model), body)
     for (name, args, check), r in zip(calls, results, strict=True):
         assert not r.is_error, (name, args, r.content)
         assert check(r.structured_content), (name, args)
 
 
-def test_validate_reward_code_defaults_spurious_to_the_graph(artifact: Path) -> None:
+def test_validate_reward_code_defaults_spurious_to_the_graph(push_model: Path) -> None:
     pytest.importorskip("crwm.tools.validate")
     from crwm.tools.synthesize import synthesize_reward
 
-    good = synthesize_reward(task="FetchPush-v4", model=artifact).code
+    good = synthesize_reward(task="FetchPush-v4", model=push_model).code
     bad = good.replace(
         "    components = {", "    total = total + 0.5 * np.sqrt(np.sum(object_velp ** 2, axis=-1))\n    components = {"
     )
@@ -285,14 +285,14 @@ def test_validate_reward_code_defaults_spurious_to_the_graph(artifact: Path) -> 
         flagged = await c.call_tool("validate_reward_code", {"code": bad, "observation_space": space})
         return ok, flagged
 
-    ok, flagged = with_client(ServerConfig(model=artifact), body)
+    ok, flagged = with_client(ServerConfig(model=push_model), body)
     assert not ok.is_error and ok.structured_content["ok"] is True
     assert not flagged.is_error
     verdicts = json.dumps(flagged.structured_content)
     assert "object_velocity" in verdicts and "present" in verdicts
 
 
-def test_hostile_validate_call_then_normal_calls_on_the_same_server(artifact: Path) -> None:
+def test_hostile_validate_call_then_normal_calls_on_the_same_server(push_model: Path) -> None:
     pytest.importorskip("crwm.tools.validate")
     hostile = [
         "def compute_reward(x):\n    while True:\n        pass\n",
@@ -315,7 +315,7 @@ def test_hostile_validate_call_then_normal_calls_on_the_same_server(artifact: Pa
         )
         return bad, normal, fine
 
-    bad, normal, fine = with_client(ServerConfig(model=artifact), body)
+    bad, normal, fine = with_client(ServerConfig(model=push_model), body)
     for r in bad:
         assert r.is_error or r.structured_content["ok"] is False
     assert not Path("/tmp/crwm_pwned").exists()

@@ -6,16 +6,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from server_artifact import SPURIOUS, VALID, make_artifact
 
 from crwm.errors import InputError
 from crwm.task import call_reward, get_task, sample_observations
 from crwm.tools.model import SYNTHETIC_WARNING
 from crwm.tools.synthesize import synthesize_reward
+from tests.server_artifact import SPURIOUS, VALID, make_artifact
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def push_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_artifact(tmp_path_factory.mktemp("crwm") / "crwm.json")
 
 
@@ -25,8 +25,8 @@ def load(code: str):  # noqa: ANN201 - the generated function
     return namespace["compute_reward"]
 
 
-def test_terms_are_the_valid_components_with_sense_signs_and_effect_sizes(artifact: Path) -> None:
-    r = synthesize_reward(task="FetchPush-v4", model=artifact)
+def test_terms_are_the_valid_components_with_sense_signs_and_effect_sizes(push_model: Path) -> None:
+    r = synthesize_reward(task="FetchPush-v4", model=push_model)
     coef = {t.component: t.coefficient for t in r.terms}
     assert set(coef) == set(VALID)
     assert r.spurious == SPURIOUS and not set(coef) & set(SPURIOUS)
@@ -41,8 +41,8 @@ def test_terms_are_the_valid_components_with_sense_signs_and_effect_sizes(artifa
     assert r.not_covered == ["success"]
 
 
-def test_code_follows_the_reward_contract_and_computes_distances_from_positions(artifact: Path) -> None:
-    r = synthesize_reward(task="FetchPush-v4", model=artifact)
+def test_code_follows_the_reward_contract_and_computes_distances_from_positions(push_model: Path) -> None:
+    r = synthesize_reward(task="FetchPush-v4", model=push_model)
     spec = get_task("FetchPush-v4")
     assert r.parameters == list(spec.observation_space)
     assert set(r.observations_used) == {"grip_pos", "object_pos", "goal_pos", "grip_velp", "action"}
@@ -63,8 +63,8 @@ def test_code_follows_the_reward_contract_and_computes_distances_from_positions(
     assert float(t1) == pytest.approx(float(total[0]))
 
 
-def test_spurious_observations_do_not_change_the_total(artifact: Path) -> None:
-    r = synthesize_reward(task="FetchPush-v4", model=artifact)
+def test_spurious_observations_do_not_change_the_total(push_model: Path) -> None:
+    r = synthesize_reward(task="FetchPush-v4", model=push_model)
     fn = load(r.code)
     obs = sample_observations(get_task("FetchPush-v4").observation_space, seed=1)
     base, _ = call_reward(fn, obs)
@@ -73,12 +73,12 @@ def test_spurious_observations_do_not_change_the_total(artifact: Path) -> None:
         np.testing.assert_array_equal(call_reward(fn, moved)[0], base)
 
 
-def test_custom_observation_space_maps_roles_and_reports_what_it_cannot_compute(artifact: Path) -> None:
+def test_custom_observation_space_maps_roles_and_reports_what_it_cannot_compute(push_model: Path) -> None:
     space = {"ee_pos": [3], "cube_pos": [3], "target_pos": [3], "qvel": [7]}
     r = synthesize_reward(
         components=["hand_object_distance", "cube_goal_dist", "hand_velocity", "object_velocity"],
         observation_space=space,
-        model=artifact,
+        model=push_model,
     )
     assert [t.component for t in r.terms] == ["hand_object_distance", "object_goal_distance"]
     assert r.terms[0].observations == ["ee_pos", "cube_pos"]
@@ -90,11 +90,11 @@ def test_custom_observation_space_maps_roles_and_reports_what_it_cannot_compute(
     assert total.shape == (8,) and set(comps) == {"hand_object_distance", "object_goal_distance"}
 
 
-def test_an_observation_named_like_the_component_is_used_directly(artifact: Path) -> None:
+def test_an_observation_named_like_the_component_is_used_directly(push_model: Path) -> None:
     r = synthesize_reward(
         components=["object_goal_distance", "hand_velocity"],
         observation_space={"object_goal_distance": [1], "hand_velocity": [3]},
-        model=artifact,
+        model=push_model,
     )
     expr = {t.component: t.expression for t in r.terms}
     assert expr["object_goal_distance"] == "object_goal_distance[..., 0]"
@@ -127,12 +127,12 @@ def test_goal_reached_uses_a_named_tolerance(tmp_path: Path) -> None:
     assert json.loads(r.model_dump_json())["function"] == "compute_reward"
 
 
-def test_errors_name_what_is_missing(artifact: Path) -> None:
+def test_errors_name_what_is_missing(push_model: Path) -> None:
     with pytest.raises(InputError, match="needs a task or a list of components"):
-        synthesize_reward(model=artifact)
+        synthesize_reward(model=push_model)
     with pytest.raises(InputError, match="needs an observation_space"):
-        synthesize_reward(components=["hand_object_distance"], model=artifact)
+        synthesize_reward(components=["hand_object_distance"], model=push_model)
     with pytest.raises(InputError, match="none of the valid components"):
-        synthesize_reward(task="FetchPush-v4", observation_space={"qpos": [2]}, model=artifact)
+        synthesize_reward(task="FetchPush-v4", observation_space={"qpos": [2]}, model=push_model)
     with pytest.raises(InputError, match="unknown task"):
-        synthesize_reward(task="Nope-v0", model=artifact)
+        synthesize_reward(task="Nope-v0", model=push_model)

@@ -18,14 +18,15 @@ import pytest
 from mcp import Client, StdioServerParameters
 from mcp.client.streamable_http import streamable_http_client
 from mcp.shared._httpx_utils import create_mcp_http_client
-from server_artifact import VALID, make_artifact
+
+from tests.server_artifact import VALID, make_artifact
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {"PYTHONPATH": str(ROOT)}
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def push_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_artifact(tmp_path_factory.mktemp("crwm") / "crwm.json")
 
 
@@ -33,9 +34,9 @@ def stdio_params(*args: str) -> StdioServerParameters:
     return StdioServerParameters(command=sys.executable, args=["-m", "crwm.server", *args], env=ENV)
 
 
-def test_stdio_legacy_handshake_lists_and_calls_tools(artifact: Path) -> None:
+def test_stdio_legacy_handshake_lists_and_calls_tools(push_model: Path) -> None:
     async def main() -> Any:
-        async with Client(stdio_params("--model", str(artifact)), mode="legacy") as c:
+        async with Client(stdio_params("--model", str(push_model)), mode="legacy") as c:
             info = c.server_info
             tools = {t.name for t in (await c.list_tools()).tools}
             q = await c.call_tool("query_causal_graph", {"task": "FetchPush-v4"})
@@ -53,12 +54,12 @@ def test_stdio_legacy_handshake_lists_and_calls_tools(artifact: Path) -> None:
     assert not after.is_error
 
 
-def test_stdio_fifty_concurrent_calls_get_their_own_answers(artifact: Path) -> None:
+def test_stdio_fifty_concurrent_calls_get_their_own_answers(push_model: Path) -> None:
     tasks = ["FetchReach-v4", "FetchPush-v4", "FetchPickAndPlace-v4", "FetchSlide-v4", "Reacher-v5", "Pusher-v5"]
 
     async def main() -> list[tuple[str, Any]]:
         out: list[tuple[str, Any]] = []
-        async with Client(stdio_params("--model", str(artifact)), mode="legacy") as c:
+        async with Client(stdio_params("--model", str(push_model)), mode="legacy") as c:
 
             async def one(i: int) -> None:
                 task = tasks[i % len(tasks)]
@@ -77,7 +78,7 @@ def test_stdio_fifty_concurrent_calls_get_their_own_answers(artifact: Path) -> N
         assert {c["name"] for c in r.structured_content["components"]} == set(get_task(task).components)
 
 
-def test_stdout_carries_only_the_protocol(artifact: Path) -> None:
+def test_stdout_carries_only_the_protocol(push_model: Path) -> None:
     init = {
         "jsonrpc": "2.0",
         "id": 1,
@@ -85,7 +86,7 @@ def test_stdout_carries_only_the_protocol(artifact: Path) -> None:
         "params": {"protocolVersion": "2025-06-18", "capabilities": {}, "clientInfo": {"name": "t", "version": "0"}},
     }
     proc = subprocess.run(
-        [sys.executable, "-m", "crwm.server", "--model", str(artifact), "--log-level", "DEBUG"],
+        [sys.executable, "-m", "crwm.server", "--model", str(push_model), "--log-level", "DEBUG"],
         input=json.dumps(init) + "\n",
         capture_output=True,
         text=True,
@@ -96,7 +97,7 @@ def test_stdout_carries_only_the_protocol(artifact: Path) -> None:
     assert [m["id"] for m in lines] == [1] and lines[0]["result"]["serverInfo"]["name"] == "crwm"
 
 
-def test_cli_refuses_bad_arguments_with_a_fix(artifact: Path, tmp_path: Path) -> None:
+def test_cli_refuses_bad_arguments_with_a_fix(push_model: Path, tmp_path: Path) -> None:
     def run(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
             [sys.executable, "-m", "crwm.server", *args],
@@ -109,9 +110,9 @@ def test_cli_refuses_bad_arguments_with_a_fix(artifact: Path, tmp_path: Path) ->
 
     missing = run("--model", str(tmp_path / "nope.json"))
     assert missing.returncode == 2 and "does not exist" in missing.stderr and missing.stdout == ""
-    no_dir = run("--model", str(artifact), "--allow-dir", str(tmp_path / "absent"))
+    no_dir = run("--model", str(push_model), "--allow-dir", str(tmp_path / "absent"))
     assert no_dir.returncode == 2 and "is not a folder" in no_dir.stderr
-    token_on_stdio = run("--model", str(artifact), "--token", "t")
+    token_on_stdio = run("--model", str(push_model), "--token", "t")
     assert token_on_stdio.returncode == 2 and "streamable-http only" in token_on_stdio.stderr
 
 
@@ -122,7 +123,7 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def http_server(artifact: Path) -> Iterator[tuple[str, str]]:
+def http_server(push_model: Path) -> Iterator[tuple[str, str]]:
     """One server with a token and one without, on free localhost ports."""
     token = "s3cret-token"
     procs, urls = [], []
@@ -135,7 +136,7 @@ def http_server(artifact: Path) -> Iterator[tuple[str, str]]:
                     "-m",
                     "crwm.server",
                     "--model",
-                    str(artifact),
+                    str(push_model),
                     "--transport",
                     "streamable-http",
                     "--port",
