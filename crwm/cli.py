@@ -16,6 +16,7 @@ from crwm.errors import CRWMError
 COMMANDS = (
     "crwm.commands.components",
     "crwm.commands.graph",
+    "crwm.commands.demo",
 )
 
 

@@ -7,7 +7,6 @@ sentence on what to do; they reach the agent as tool errors, never as a dead ser
 
 from __future__ import annotations
 
-import inspect
 import json
 import logging
 from collections.abc import Callable, Iterator
@@ -15,7 +14,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from mcp.server.mcpserver import MCPServer, UserMessage
 from mcp.server.mcpserver.exceptions import ResourceError, ToolError
@@ -40,15 +39,15 @@ def _missing(e: ModuleNotFoundError, *modules: str) -> bool:
 
 # The sandbox and offline-AUC parts of crwm: an installation without one does not offer its tool.
 try:
-    from crwm.tools import validate as validate_module
+    import crwm.tools.validate as validate_module
     from crwm.tools.validate import ValidationReport
 except ModuleNotFoundError as e:
     if not _missing(e, "crwm.tools.validate", "crwm.sandbox"):
         raise
     validate_module = None  # type: ignore[assignment]
 try:
-    from crwm.tools import auc as auc_module
-    from crwm.tools.auc import AUCReport
+    import crwm.tools.auc as auc_module
+    from crwm.tools.auc import OfflineAUCReport
 except ModuleNotFoundError as e:
     if not _missing(e, "crwm.tools.auc"):
         raise
@@ -116,24 +115,6 @@ def _resource_errors() -> Iterator[None]:
         yield
     except CRWMError as e:
         raise ResourceError(str(e)) from e
-
-
-def resolve_trajectories(path: str, roots: tuple[Path, ...]) -> Path:
-    """`path` resolved (symlinks too) and checked to lie inside one of `roots`; otherwise a tool error."""
-    if not path or "\x00" in path:
-        raise ToolError("trajectories must be a file or folder path; pass one inside an allowed directory.")
-    p = Path(path).expanduser()
-    resolved = p.resolve()
-    inside = [r for r in roots if resolved.is_relative_to(r.resolve())]
-    if not inside:
-        allowed = ", ".join(str(r) for r in roots) or "(none)"
-        raise ToolError(
-            f"trajectories path {path!r} is outside the allowed directories ({allowed}); move the files into one "
-            "of them, or restart crwm-serve with --allow-dir DIR to allow their folder."
-        )
-    if not resolved.exists():
-        raise ToolError(f"trajectories path {path!r} does not exist; pass an existing file or folder.")
-    return resolved
 
 
 def create_server(config: ServerConfig | None = None) -> MCPServer:
@@ -216,7 +197,6 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
                 )
 
     if auc_module is not None:
-        roots_kw = _roots_parameter(auc_module.evaluate_offline_auc)
 
         @server.tool(annotations=READ_ONLY)
         def evaluate_offline_auc(
@@ -225,17 +205,29 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
                 str,
                 Field(
                     max_length=4096,
-                    description="A trajectory file or folder inside an allowed directory (see crwm://trajectories).",
+                    description="A step-table file or folder inside an allowed directory; a relative name such as "
+                    "'FetchPush-v4.parquet' is looked up in each (crwm://trajectories lists them).",
                 ),
             ],
             success_key: Annotated[str | None, Field(max_length=MAX_NAME_CHARS)] = None,
-        ) -> AUCReport:
+            task: Annotated[
+                str | None, Field(max_length=MAX_NAME_CHARS, description="The task, when the files hold several.")
+            ] = None,
+            include_trajectories: Annotated[
+                bool, Field(description="Also list R̄ of every trajectory (long for big sets).")
+            ] = False,
+        ) -> OfflineAUCReport:
             """Offline alignment of reward code: ROC AUC of its time-normalized mean reward between successful and
-            failed recorded trajectories (0.5 = no better than chance), with per-component AUCs."""
-            path = resolve_trajectories(trajectories, roots)
+            failed recorded trajectories (0.5 = chance), with a bootstrap interval and per-component AUCs."""
             with _tool_errors():
-                extra = {roots_kw: list(roots)} if roots_kw else {}
-                return auc_module.evaluate_offline_auc(code, str(path), success_key=success_key, **extra)
+                return auc_module.evaluate_offline_auc(
+                    code,
+                    trajectories,
+                    success_key=success_key,
+                    task=task,
+                    allowed_roots=list(roots),
+                    include_trajectories=include_trajectories,
+                )
 
     @server.prompt(title="Causal reward design")
     def causal_reward_design(task: str, components: str = "") -> list[UserMessage]:
@@ -304,9 +296,3 @@ def _template_reader(name: str, templates: Path | None) -> Callable[[], str]:
             return template_source(name, templates)
 
     return read
-
-
-def _roots_parameter(fn: Callable[..., Any]) -> str | None:
-    """The keyword under which the AUC tool takes its allowed roots."""
-    params = inspect.signature(fn).parameters
-    return next((p for p in ("allowed_roots", "allow_dirs", "roots", "allowed_dirs") if p in params), None)

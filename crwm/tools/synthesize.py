@@ -147,7 +147,7 @@ class _Term:
     observations: list[str]
 
 
-def _find_roles(space: Mapping[str, list[int]], pool: Pool) -> dict[str, str]:
+def find_roles(space: Mapping[str, list[int]], pool: Pool) -> dict[str, str]:
     roles: dict[str, str] = {}
     for role, (names, pool_name) in ROLES.items():
         found = next((n for n in names if n in space), None)
@@ -258,7 +258,7 @@ def synthesize_reward(
     query = query_causal_graph(components=components, task=task, observation_space=space, model=model)
     graph = load_graph(model)
     effects = graph.effect_on_score()
-    roles = _find_roles(space, pool)
+    roles = find_roles(space, pool)
     sources = spec.component_sources if spec is not None else {}
 
     terms: list[_Term] = []
