@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -20,12 +21,18 @@ TEMPLATES = {
 
 
 def _environment(template_dir: str | Path | None) -> jinja2.Environment:
+    if template_dir is not None and not Path(template_dir).is_dir():
+        raise InputError(f"template directory {str(template_dir)!r} does not exist; pass a folder of .j2 files.")
+    return _cached_environment(None if template_dir is None else str(Path(template_dir).resolve()))
+
+
+@lru_cache(maxsize=16)
+def _cached_environment(template_dir: str | None) -> jinja2.Environment:
+    # One environment per folder: Jinja then compiles each template once, and its loader still
+    # re-reads a template whose file changed (auto_reload), so user edits take effect.
     loaders: list[jinja2.BaseLoader] = []
     if template_dir is not None:
-        d = Path(template_dir)
-        if not d.is_dir():
-            raise InputError(f"template directory {str(d)!r} does not exist; pass a folder of .j2 files.")
-        loaders.append(jinja2.FileSystemLoader(str(d)))
+        loaders.append(jinja2.FileSystemLoader(template_dir))
     loaders.append(jinja2.FileSystemLoader(str(resources.files("crwm") / "prompts")))
     return jinja2.Environment(
         loader=jinja2.ChoiceLoader(loaders),
