@@ -44,6 +44,8 @@ def make_artifact(path: Path, kind: str = "synthetic") -> Path:
     for (src, dst), w in EDGES.items():
         M[idx[dst], idx[src]] = w
     art = CRWMArtifact.from_matrices(
-        M, VARIABLES, Provenance(kind=kind, tasks=["FetchPush-v4"], command="tests/server_artifact.py")  # type: ignore[arg-type]
+        M,
+        VARIABLES,
+        Provenance(kind=kind, tasks=["FetchPush-v4"], command="tests/server_artifact.py"),  # type: ignore[arg-type]
     )
     return art.save(path)

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
+import anyio.to_thread
 from mcp.server.mcpserver import MCPServer, UserMessage
 from mcp.server.mcpserver.exceptions import ResourceError, ToolError
+from mcp.types import Tool as MCPTool
 from mcp.types import ToolAnnotations
 from pydantic import Field
 
@@ -36,22 +39,6 @@ def _missing(e: ModuleNotFoundError, *modules: str) -> bool:
     """Whether `e` says one of crwm's own optional parts is absent (and not that something inside it is broken)."""
     return e.name is not None and any(m == e.name or m.startswith(e.name + ".") for m in modules)
 
-
-# The sandbox and offline-AUC parts of crwm: an installation without one does not offer its tool.
-try:
-    import crwm.tools.validate as validate_module
-    from crwm.tools.validate import ValidationReport
-except ModuleNotFoundError as e:
-    if not _missing(e, "crwm.tools.validate", "crwm.sandbox"):
-        raise
-    validate_module = None  # type: ignore[assignment]
-try:
-    import crwm.tools.auc as auc_module
-    from crwm.tools.auc import OfflineAUCReport
-except ModuleNotFoundError as e:
-    if not _missing(e, "crwm.tools.auc"):
-        raise
-    auc_module = None  # type: ignore[assignment]
 
 # Limits on what one call may send: generous for real reward code and tasks, small enough that a
 # runaway client cannot make the server parse megabytes per call.
@@ -117,6 +104,48 @@ def _resource_errors() -> Iterator[None]:
         raise ResourceError(str(e)) from e
 
 
+class CRWMServer(MCPServer):
+    """`MCPServer` whose sandbox-backed tools register once their modules have loaded, in the background.
+
+    Those modules import torch and sympy (seconds); the other tools, the prompts and the resources do
+    not wait for them, so a client's first request is answered at once. Listing the tools, or calling
+    one that is not registered yet, waits until loading has finished, so no client sees a partial list.
+    """
+
+    def __init__(self, *args: Any, load_sandbox_tools: Callable[[], None], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._load_sandbox_tools = load_sandbox_tools
+        self._loading = threading.Lock()
+        self._loaded = threading.Event()
+
+    def start_loading(self) -> None:
+        threading.Thread(target=self._load, name="crwm-sandbox-tools", daemon=True).start()
+
+    def _load(self) -> None:
+        with self._loading:
+            if self._loaded.is_set():
+                return
+            try:
+                self._load_sandbox_tools()
+            except Exception:  # a broken optional part must not take the other tools down
+                log.exception("the sandbox-backed tools could not be loaded; the server offers the others.")
+            finally:
+                self._loaded.set()
+
+    async def _ready(self) -> None:
+        if not self._loaded.is_set():
+            await anyio.to_thread.run_sync(self._load)
+
+    async def list_tools(self) -> list[MCPTool]:
+        await self._ready()
+        return await super().list_tools()
+
+    async def call_tool(self, name: str, arguments: dict[str, Any], context: Any = None) -> Any:
+        if self._tool_manager.get_tool(name) is None:
+            await self._ready()
+        return await super().call_tool(name, arguments, context)
+
+
 def create_server(config: ServerConfig | None = None) -> MCPServer:
     """The MCP server for `config`: tools, prompts and resources; nothing is computed until a request asks."""
     config = config or ServerConfig()
@@ -125,7 +154,13 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
     roots = (*config.allow_dirs, default_trajectory_root())
     pool: Pool | None = load_pool(config.pool) if config.pool is not None else None
 
-    server = MCPServer("crwm", version=__version__, instructions=INSTRUCTIONS, log_level="WARNING")
+    server = CRWMServer(
+        "crwm",
+        version=__version__,
+        instructions=INSTRUCTIONS,
+        log_level="WARNING",
+        load_sandbox_tools=lambda: _register_sandbox_tools(server, model, roots),
+    )
 
     @server.tool(annotations=READ_ONLY)
     def list_components(
@@ -176,58 +211,6 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
             return tools.synthesize_reward(
                 task=task, components=components, observation_space=observation_space, model=model, pool=pool
             )
-
-    if validate_module is not None:
-
-        @server.tool(annotations=READ_ONLY)
-        def validate_reward_code(
-            code: Code,
-            spurious: Annotated[
-                Names | None, Field(description="Components that must have zero effect (default: the graph's).")
-            ] = None,
-            observation_space: ObservationSpace | None = None,
-        ) -> ValidationReport:
-            """Check reward code in the sandbox: the reward contract, and a proof that every spurious component
-            has zero effect on the total (static data flow + dynamic perturbation). Never runs code unsandboxed."""
-            with _tool_errors():
-                if spurious is None:
-                    spurious = load_graph(model).classify().spurious
-                return validate_module.validate_reward_code(
-                    code, spurious=spurious, observation_space=observation_space
-                )
-
-    if auc_module is not None:
-
-        @server.tool(annotations=READ_ONLY)
-        def evaluate_offline_auc(
-            code: Code,
-            trajectories: Annotated[
-                str,
-                Field(
-                    max_length=4096,
-                    description="A step-table file or folder inside an allowed directory; a relative name such as "
-                    "'FetchPush-v4.parquet' is looked up in each (crwm://trajectories lists them).",
-                ),
-            ],
-            success_key: Annotated[str | None, Field(max_length=MAX_NAME_CHARS)] = None,
-            task: Annotated[
-                str | None, Field(max_length=MAX_NAME_CHARS, description="The task, when the files hold several.")
-            ] = None,
-            include_trajectories: Annotated[
-                bool, Field(description="Also list R̄ of every trajectory (long for big sets).")
-            ] = False,
-        ) -> OfflineAUCReport:
-            """Offline alignment of reward code: ROC AUC of its time-normalized mean reward between successful and
-            failed recorded trajectories (0.5 = chance), with a bootstrap interval and per-component AUCs."""
-            with _tool_errors():
-                return auc_module.evaluate_offline_auc(
-                    code,
-                    trajectories,
-                    success_key=success_key,
-                    task=task,
-                    allowed_roots=list(roots),
-                    include_trajectories=include_trajectories,
-                )
 
     @server.prompt(title="Causal reward design")
     def causal_reward_design(task: str, components: str = "") -> list[UserMessage]:
@@ -287,6 +270,7 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
             description=f"The Jinja2 source of the {template} prompt template (after --templates overrides).",
         )(_template_reader(template, templates))
 
+    server.start_loading()
     return server
 
 
@@ -296,3 +280,76 @@ def _template_reader(name: str, templates: Path | None) -> Callable[[], str]:
             return template_source(name, templates)
 
     return read
+
+
+def _register_sandbox_tools(server: MCPServer, model: Path | None, roots: tuple[Path, ...]) -> None:
+    """The tools that run reward code: their modules import the sandbox (and torch), so they load apart."""
+    try:
+        import crwm.tools.validate as validate_module
+    except ModuleNotFoundError as e:
+        if not _missing(e, "crwm.tools.validate", "crwm.sandbox"):
+            raise
+        log.warning("validate_reward_code is not available (%s); the server does not offer it.", e)
+    else:
+
+        def validate_reward_code(
+            code: Code,
+            spurious: Annotated[
+                Names | None, Field(description="Components that must have zero effect (default: the graph's).")
+            ] = None,
+            observation_space: ObservationSpace | None = None,
+        ) -> Any:
+            """Check reward code in the sandbox: the reward contract, and a proof that every spurious component
+            has zero effect on the total (static data flow + dynamic perturbation). Never runs code unsandboxed."""
+            with _tool_errors():
+                if spurious is None:
+                    spurious = load_graph(model).classify().spurious
+                return validate_module.validate_reward_code(
+                    code, spurious=spurious, observation_space=observation_space
+                )
+
+        # The report type lives in the module just imported; the SDK derives the outputSchema from it.
+        validate_reward_code.__annotations__["return"] = validate_module.ValidationReport
+        server.add_tool(validate_reward_code, annotations=READ_ONLY)
+
+    try:
+        import crwm.tools.auc as auc_module
+    except ModuleNotFoundError as e:
+        if not _missing(e, "crwm.tools.auc"):
+            raise
+        log.warning("evaluate_offline_auc is not available (%s); the server does not offer it.", e)
+    else:
+
+        def evaluate_offline_auc(
+            code: Code,
+            trajectories: Annotated[
+                str,
+                Field(
+                    max_length=4096,
+                    description="A step-table file or folder inside an allowed directory; a relative name such as "
+                    "'FetchPush-v4.parquet' is looked up in each (crwm://trajectories lists them).",
+                ),
+            ],
+            success_key: Annotated[str | None, Field(max_length=MAX_NAME_CHARS)] = None,
+            task: Annotated[
+                str | None, Field(max_length=MAX_NAME_CHARS, description="The task, when the files hold several.")
+            ] = None,
+            include_trajectories: Annotated[
+                bool, Field(description="Also list R̄ of every trajectory (long for big sets).")
+            ] = False,
+        ) -> Any:
+            """Offline alignment of reward code: ROC AUC of its time-normalized mean reward between successful and
+            failed recorded trajectories (0.5 = chance), with a bootstrap interval and per-component AUCs."""
+            with _tool_errors():
+                return auc_module.evaluate_offline_auc(
+                    code,
+                    trajectories,
+                    success_key=success_key,
+                    task=task,
+                    allowed_roots=list(roots),
+                    include_trajectories=include_trajectories,
+                )
+
+        # The report type lives in the module just imported; the SDK derives the outputSchema from it.
+        evaluate_offline_auc.__annotations__["return"] = auc_module.OfflineAUCReport
+        server.add_tool(evaluate_offline_auc, annotations=READ_ONLY)

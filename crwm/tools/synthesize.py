@@ -22,8 +22,9 @@ the names onto the pool, e.g. `ee_pos` -> `hand_position`):
     gripper state      gripper_state, gripper_width, gripper_opening
 
 Distances are Euclidean norms of position differences, velocities norms of velocity vectors, heights
-the z coordinate (last axis index 2). An observation named like the component itself (or named by
-the task's `component_sources`) is used directly, reduced by the component's `node_value` rule.
+the z coordinate (last axis index 2). An observation named like the component itself is used directly,
+reduced by the component's `node_value` rule; so is the observation the task's `component_sources`
+names for a component no recipe computes.
 Components no recipe can compute from the observations (a grasp or success indicator, a height
 threshold relative to an unobserved resting height) are listed in `not_computable`, never guessed.
 """
@@ -169,19 +170,27 @@ def _direct_expression(component: Component, obs: str) -> str:
 def _term_for(
     component: Component, space: Mapping[str, list[int]], roles: Mapping[str, str], sources: Mapping[str, str]
 ) -> _Term | str:
-    """The term computing `component` from the observations, or why it cannot be computed."""
-    direct = sources.get(component.name) or (component.name if component.name in space else None)
-    if direct is not None and direct in space:
-        return _Term(component, _direct_expression(component, direct), [direct])
+    """The term computing `component` from the observations, or why it cannot be computed.
+
+    In order: an observation named like the component; a recipe over roles; the observation the
+    task's `component_sources` names (reduced by the component's node_value rule).
+    """
+    if component.name in space:
+        return _Term(component, _direct_expression(component, component.name), [component.name])
     if component.name == "time_penalty" and space:
         first = next(iter(space))
         return _Term(component, f"np.ones_like({first}[..., 0])", [first])
+    missing: list[str] = []
     if component.name in RECIPES:
         needed, template = RECIPES[component.name]
         missing = [r for r in needed if r not in roles]
         if not missing:
             obs = [roles[r] for r in needed]
             return _Term(component, template.format(**{r: roles[r] for r in needed}), list(dict.fromkeys(obs)))
+    source = sources.get(component.name)
+    if source is not None and source in space:
+        return _Term(component, _direct_expression(component, source), [source])
+    if missing:
         wanted = "; ".join(f"{r.replace('_', ' ')}: one of {', '.join(ROLES[r][0])}" for r in missing)
         return f"needs observations the space lacks ({wanted})"
     return NOT_COMPUTABLE_WHY.get(component.name, "no recipe computes it from observations")
