@@ -260,36 +260,25 @@ def test_fifty_concurrent_calls_get_their_own_answers(push_model: Path) -> None:
 
 def test_validate_reward_code_defaults_spurious_to_the_graph(push_model: Path) -> None:
     pytest.importorskip("crwm.tools.validate")
+    from crwm.commands.demo import with_spurious_term
     from crwm.tools.synthesize import synthesize_reward
 
     good = synthesize_reward(task="FetchPush-v4", model=push_model).code
-    bad = good.replace(
-        "    components = {", "    total = total + 0.5 * np.sqrt(np.sum(object_velp ** 2, axis=-1))\n    components = {"
-    )
+    bad = with_spurious_term(good, "object_velocity", "np.sqrt(np.sum(object_velp ** 2, axis=-1))")
 
     async def body(c: Client) -> Any:
-        space = {
-            "grip_pos": [3],
-            "grip_velp": [3],
-            "gripper_state": [2],
-            "goal_pos": [3],
-            "action": [4],
-            "prev_action": [4],
-            "object_pos": [3],
-            "object_velp": [3],
-            "object_velr": [3],
-            "object_rot": [3],
-            "object_rel_pos": [3],
-        }
-        ok = await c.call_tool("validate_reward_code", {"code": good, "observation_space": space})
-        flagged = await c.call_tool("validate_reward_code", {"code": bad, "observation_space": space})
+        ok = await c.call_tool("validate_reward_code", {"code": good, "task": "FetchPush-v4"})
+        flagged = await c.call_tool("validate_reward_code", {"code": bad, "task": "FetchPush-v4"})
         return ok, flagged
 
     ok, flagged = with_client(ServerConfig(model=push_model), body)
     assert not ok.is_error and ok.structured_content["ok"] is True
+    good_verdicts = {v["component"]: v["verdict"] for v in ok.structured_content["verdicts"]}
+    assert set(good_verdicts) == set(SPURIOUS)
+    assert good_verdicts["object_velocity"] == "pruned" and good_verdicts["object_angular_velocity"] == "pruned"
     assert not flagged.is_error
-    verdicts = json.dumps(flagged.structured_content)
-    assert "object_velocity" in verdicts and "present" in verdicts
+    bad_verdicts = {v["component"]: v["verdict"] for v in flagged.structured_content["verdicts"]}
+    assert bad_verdicts["object_velocity"] == "present" and bad_verdicts["object_angular_velocity"] == "pruned"
 
 
 def test_hostile_validate_call_then_normal_calls_on_the_same_server(push_model: Path) -> None:

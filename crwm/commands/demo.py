@@ -69,7 +69,6 @@ async def walk(task: str, model: Path | None, out: Path, console: Console) -> di
     """Run the flow through a stdio MCP client and return what each step answered."""
     from mcp import Client
 
-    spec = get_task(task)
     steps: dict[str, Any] = {"task": task}
 
     def say(step: str, text: str) -> None:
@@ -114,9 +113,7 @@ async def walk(task: str, model: Path | None, out: Path, console: Console) -> di
         terms = ", ".join(f"{t['coefficient']:+.3g}·{t['component']}" for t in s["terms"])
         say("4 synthesize_reward", f"{terms} -> {out / 'reward_crwm.py'}")
 
-        steps["validation"] = await call(
-            "validate_reward_code", {"code": s["code"], "observation_space": spec.observation_space}
-        )
+        steps["validation"] = await call("validate_reward_code", {"code": s["code"], "task": task})
         say("5 validate_reward_code", _validation_line(steps["validation"]))
 
         trajectories = f"{task}.parquet"
@@ -131,7 +128,7 @@ async def walk(task: str, model: Path | None, out: Path, console: Console) -> di
             name, expression = contrast
             code = with_spurious_term(s["code"], name, expression)
             (out / "reward_with_spurious.py").write_text(code)
-            validation = await call("validate_reward_code", {"code": code, "observation_space": spec.observation_space})
+            validation = await call("validate_reward_code", {"code": code, "task": task})
             auc = await call("evaluate_offline_auc", {"code": code, "trajectories": trajectories})
             steps["contrast"] = {"component": name, "code": code, "validation": validation, "auc": auc}
             say(

@@ -295,17 +295,33 @@ def _register_sandbox_tools(server: MCPServer, model: Path | None, roots: tuple[
         def validate_reward_code(
             code: Code,
             spurious: Annotated[
-                Names | None, Field(description="Components that must have zero effect (default: the graph's).")
+                Names | None,
+                Field(
+                    description="Components that must have zero effect (default: the graph's spurious ones, "
+                    "among the task's components when a task is given)."
+                ),
             ] = None,
             observation_space: ObservationSpace | None = None,
+            task: Annotated[
+                str | None,
+                Field(
+                    max_length=MAX_NAME_CHARS,
+                    description="A registered task: its observation space and which observation carries which "
+                    "component, so that each spurious one can be perturbed alone.",
+                ),
+            ] = None,
         ) -> Any:
             """Check reward code in the sandbox: the reward contract, and a proof that every spurious component
             has zero effect on the total (static data flow + dynamic perturbation). Never runs code unsandboxed."""
             with _tool_errors():
                 if spurious is None:
-                    spurious = load_graph(model).classify().spurious
+                    spurious = (
+                        tools.query_causal_graph(task=task, model=model).spurious
+                        if task is not None
+                        else load_graph(model).classify().spurious
+                    )
                 return validate_module.validate_reward_code(
-                    code, spurious=spurious, observation_space=observation_space
+                    code, spurious=spurious, observation_space=observation_space, task=task
                 )
 
         # The report type lives in the module just imported; the SDK derives the outputSchema from it.
