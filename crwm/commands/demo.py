@@ -151,23 +151,16 @@ def _contrast_term(task: str, spurious: list[str]) -> tuple[str, str] | None:
     return None
 
 
-def _verdicts(report: dict[str, Any]) -> dict[str, str]:
-    """component -> verdict, from the validation report's per-component entries."""
-    raw = report.get("verdicts") or report.get("components") or report.get("spurious") or {}
-    if isinstance(raw, dict):
-        return {k: (v.get("verdict", str(v)) if isinstance(v, dict) else str(v)) for k, v in raw.items()}
-    return {str(v.get("component", v.get("name", "?"))): str(v.get("verdict", "?")) for v in raw if isinstance(v, dict)}
-
-
 def _validation_line(report: dict[str, Any]) -> str:
-    verdicts = _verdicts(report)
-    present = [k for k, v in verdicts.items() if v == "present"]
-    head = "ok" if report.get("ok") else "NOT ok"
-    if present:
-        return f"{head}: spurious term(s) present: {', '.join(present)}"
-    return (
-        f"{head}: {sum(v == 'pruned' for v in verdicts.values())} of {len(verdicts)} spurious components proven pruned"
-    )
+    """Contract verdict, then the spurious components by verdict: present (kept), pruned (proven zero), unknown."""
+    if not report.get("ok"):
+        errors = "; ".join(e.get("message", "") for e in report.get("errors", [])) or "see the report"
+        return f"contract NOT ok: {errors}"
+    by: dict[str, list[str]] = {"present": [], "pruned": [], "unknown": []}
+    for v in report.get("verdicts", []):
+        by.setdefault(v["verdict"], []).append(v["component"])
+    parts = [f"{k}: {', '.join(names)}" for k, names in by.items() if names]
+    return "contract ok; " + ("; ".join(parts) if parts else "no spurious components to check")
 
 
 def _auc_line(report: dict[str, Any]) -> str:
@@ -224,10 +217,14 @@ def write_report(steps: dict[str, Any], out: Path, graph_png: Path) -> Path:
         f"AUC: the probability that a successful recorded trajectory of {steps['task']} gets a higher mean reward than "
         f"a failed one (0.5 = chance), over {auc['n_pairs']} pairs from {sources}.",
         "",
-        "Per-component AUCs of the synthesized reward:",
+        "Per-term AUCs of the synthesized reward (of the raw term, and of the term as it enters the total, i.e. "
+        "with its coefficient's sign: a cost term separates well when its raw AUC is low):",
         "",
     ]
-    lines += [f"- {c['name']}: {_fmt(c['auc'])}" for c in auc.get("components", [])]
+    coef = {t["component"]: t["coefficient"] for t in s["terms"]}
+    for c in auc.get("components", []):
+        signed = c["auc"] if c["auc"] is None or coef.get(c["name"], 1.0) >= 0 else 1.0 - c["auc"]
+        lines.append(f"- {c['name']}: raw {_fmt(c['auc'])}, as weighted {_fmt(signed)}")
     lines += ["", "The rendered causal reward-design prompt is in `prompt.md`.", ""]
     path = out / "demo_report.md"
     path.write_text("\n".join(lines))
