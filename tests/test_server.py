@@ -309,3 +309,30 @@ def test_hostile_validate_call_then_normal_calls_on_the_same_server(push_model: 
         assert r.is_error or r.structured_content["ok"] is False
     assert not Path("/tmp/crwm_pwned").exists()
     assert not normal.is_error and not fine.is_error and fine.structured_content["ok"] is True
+
+
+def test_prompt_and_resource_errors_name_the_fix(push_model: Path, tmp_path: Path) -> None:
+    from mcp import MCPError
+
+    async def attempt(call: Callable[[], Awaitable[Any]]) -> str:
+        try:
+            await call()
+        except MCPError as e:
+            return str(e)
+        return "no error"
+
+    async def prompts(c: Client) -> str:
+        return await attempt(lambda: c.get_prompt("causal_reward_design", {"task": "NoSuchTask-v0"}))
+
+    async def resources(c: Client) -> list[str]:
+        out = [
+            await attempt(lambda: c.read_resource("crwm://graph")),
+            await attempt(lambda: c.read_resource("crwm://nothing-here")),
+        ]
+        listed = await c.call_tool("list_components", {"category": "grasp"})
+        return [*out, "alive" if not listed.is_error else "dead"]
+
+    assert "registered tasks" in with_client(ServerConfig(model=push_model), prompts)
+    graph, unknown, alive = with_client(ServerConfig(model=tmp_path / "absent.json"), resources)
+    assert "does not exist" in graph and "crwm distill" in graph
+    assert unknown != "no error" and alive == "alive"

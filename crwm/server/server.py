@@ -18,10 +18,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import anyio.to_thread
+from mcp import MCPError
 from mcp.server.mcpserver import MCPServer, UserMessage
 from mcp.server.mcpserver.exceptions import ResourceError, ToolError
+from mcp.types import INVALID_PARAMS, ToolAnnotations
 from mcp.types import Tool as MCPTool
-from mcp.types import ToolAnnotations
 from pydantic import Field
 
 from crwm import __version__, tools
@@ -94,6 +95,15 @@ def _tool_errors() -> Iterator[None]:
         yield
     except CRWMError as e:
         raise ToolError(str(e)) from e
+
+
+@contextmanager
+def _prompt_errors() -> Iterator[None]:
+    """The SDK hides a failing prompt's message; a protocol error with the message reaches the client."""
+    try:
+        yield
+    except CRWMError as e:
+        raise MCPError(code=INVALID_PARAMS, message=str(e)) from e
 
 
 @contextmanager
@@ -219,15 +229,18 @@ def create_server(config: ServerConfig | None = None) -> MCPServer:
         `components`: optional comma-separated names to query instead of the task's own components.
         """
         names = [c.strip() for c in components.split(",") if c.strip()] or None
-        q = tools.query_causal_graph(components=names, task=task, model=model, template_dir=templates)
+        with _prompt_errors():
+            q = tools.query_causal_graph(components=names, task=task, model=model, template_dir=templates)
         causal = q.prompt + "".join(f"\nCaution: {w}\n" for w in q.warnings)
         return [UserMessage(causal), UserMessage(q.task_prompt or "")]
 
     @server.prompt(title="Reward design without the CRWM")
     def zero_shot_reward_design(task: str) -> list[UserMessage]:
         """The zero-shot baseline prompt (no causal graph) and the task prompt: the comparison the paper makes."""
-        q = tools.query_causal_graph(task=task, model=model, template_dir=templates)
-        return [UserMessage(render("zero_shot_system", templates)), UserMessage(q.task_prompt or "")]
+        with _prompt_errors():
+            q = tools.query_causal_graph(task=task, model=model, template_dir=templates)
+            system = render("zero_shot_system", templates)
+        return [UserMessage(system), UserMessage(q.task_prompt or "")]
 
     @server.resource("crwm://graph", name="graph", mime_type="application/json")
     def graph_resource() -> str:
