@@ -127,7 +127,7 @@ def http_server(push_model: Path) -> Iterator[tuple[str, str]]:
     """One server with a token and one without, on free localhost ports."""
     token = "s3cret-token"
     procs, urls = [], []
-    for extra in (["--token", token], []):
+    for extra in (["--token", token], ["--allow-host", "crwm.test"]):
         port = free_port()
         procs.append(
             subprocess.Popen(
@@ -207,6 +207,9 @@ def test_http_without_token_serves_localhost_and_blocks_rebinding(http_server: t
     assert evil_origin.status_code == 403
     evil_host = httpx2.post(url, json=init, headers={**headers, "Host": "evil.example"})
     assert evil_host.status_code == 421
+    port = url.split(":")[2].split("/")[0]
+    named = httpx2.post(url, json=init, headers={**headers, "Host": f"crwm.test:{port}"})
+    assert named.status_code == 200, named.text
     big = httpx2.post(url, content=b'{"x": "' + b"a" * 300_000 + b'"}', headers=headers)
     assert big.status_code == 413
     # The server is still alive after the refusals.

@@ -65,6 +65,7 @@ def serve(
     port: int = 8000,
     token: str | None = None,
     max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES,
+    allow_hosts: Sequence[str] = (),
 ) -> None:
     """Run the server until the client goes away (stdio) or the process is stopped (HTTP)."""
     from crwm.server.server import ServerConfig, create_server
@@ -80,11 +81,13 @@ def serve(
     from mcp.server.transport_security import TransportSecuritySettings
 
     security = None  # the SDK protects loopback hosts by itself
-    if not _is_loopback(host):
+    if not _is_loopback(host) or allow_hosts:
+        # Host and Origin headers must name this server: a page on another site cannot reach it by DNS rebinding.
+        names = [host, "127.0.0.1", "localhost", *allow_hosts]
         security = TransportSecuritySettings(
             enable_dns_rebinding_protection=True,
-            allowed_hosts=[f"{host}:*", "127.0.0.1:*", "localhost:*"],
-            allowed_origins=[f"http://{host}:*", "http://127.0.0.1:*", "http://localhost:*"],
+            allowed_hosts=[f"{n}:*" for n in names],
+            allowed_origins=[f"{scheme}://{n}:*" for n in names for scheme in ("http", "https")],
         )
         if not token:
             log.warning("crwm-serve listens on %s without a token: anyone who can reach it can call the tools.", host)
@@ -122,6 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1: this machine only).")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="another host name clients use to reach the HTTP server (repeatable; Host/Origin checks).",
+    )
+    p.add_argument(
         "--token", default=os.environ.get(TOKEN_ENV), help=f"HTTP bearer token (default: ${TOKEN_ENV}, if set)."
     )
     p.add_argument(
@@ -145,8 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     problems = [f"--allow-dir {d} is not a folder" for d in args.allow_dir if not d.is_dir()]
     if args.templates is not None and not args.templates.is_dir():
         problems.append(f"--templates {args.templates} is not a folder")
-    if args.transport == "stdio" and (args.token or args.host != "127.0.0.1"):
-        problems.append("--token and --host apply to --transport streamable-http only")
+    if args.transport == "stdio" and (args.token or args.host != "127.0.0.1" or args.allow_host):
+        problems.append("--token, --host and --allow-host apply to --transport streamable-http only")
     if problems:
         print(f"crwm-serve: {'; '.join(problems)}; fix the argument and start again.", file=sys.stderr)
         return 2
@@ -158,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         _check_inputs(config)
-        serve(config, args.transport, args.host, args.port, args.token, args.max_request_bytes)
+        serve(config, args.transport, args.host, args.port, args.token, args.max_request_bytes, args.allow_host)
     except CRWMError as e:
         print(f"crwm-serve: {e}", file=sys.stderr)
         return 2
