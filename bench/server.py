@@ -170,9 +170,14 @@ class RawStdio:
         return t
 
     def close(self) -> None:
+        """End of input ends the server; one that takes longer than 30 s is stopped."""
         assert self.proc.stdin is not None
         self.proc.stdin.close()
-        self.proc.wait(timeout=10)
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.terminate()
+            self.proc.wait(timeout=10)
 
 
 def spawn_times(argv: list[str], first_call: tuple[str, dict[str, Any]], reps: int = 5) -> dict[str, float]:

@@ -149,6 +149,7 @@ class _Term:
 
 
 def find_roles(space: Mapping[str, list[int]], pool: Pool) -> dict[str, str]:
+    """role -> the observation name that plays it (see ROLES), for the roles the space has."""
     roles: dict[str, str] = {}
     for role, (names, pool_name) in ROLES.items():
         found = next((n for n in names if n in space), None)
