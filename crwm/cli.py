@@ -16,6 +16,8 @@ from crwm.errors import CRWMError
 COMMANDS = (
     "crwm.commands.components",
     "crwm.commands.graph",
+    "crwm.commands.validate",
+    "crwm.commands.distill",
     "crwm.commands.demo",
 )
 
