@@ -211,6 +211,14 @@ def write_report(steps: dict[str, Any], out: Path, graph_png: Path) -> Path:
             f"{_auc_cell(contrast['auc'])} |"
         )
     auc = steps["auc"]
+    if contrast and contrast["auc"]["auc"] > auc["auc"]:
+        lines += [
+            "",
+            f"The spurious term raises the offline AUC on these recordings, yet the CRWM finds no causal path from "
+            f"{contrast['component']} to {q['score']}: it is correlated with success in how the recordings were made, "
+            "and a policy trained on it can raise it without succeeding. Offline AUC measures agreement with recorded "
+            "trajectories only; the validation verdict is what keeps the term out.",
+        ]
     sources = ", ".join(Path(p).name for p in auc["sources"])
     lines += [
         "",
