@@ -27,7 +27,6 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pydantic import BaseModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +47,8 @@ def echo(text: str) -> Echo:
 
 def bench_artifact(path: Path) -> Path:
     """A CRWM over the FetchPush components with a chain to score and spurious side branches."""
+    import numpy as np
+
     from crwm.artifact import CRWMArtifact, Provenance
 
     names = [
@@ -96,6 +97,8 @@ def label(name: str, args: dict[str, Any]) -> str:
 
 
 def summary(ms: list[float]) -> dict[str, float]:
+    import numpy as np
+
     a = np.asarray(ms)
     return {"n": len(ms), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99))}
 
@@ -193,6 +196,7 @@ def spawn_times(argv: list[str], first_call: tuple[str, dict[str, Any]], reps: i
 
 
 def run_server(model: Path, bare: bool) -> None:
+    """Serve over stdio with the echo tool added; `bare`: an MCPServer with nothing else (the SDK's floor)."""
     if bare:
         from mcp.server.mcpserver import MCPServer
 
