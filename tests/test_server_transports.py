@@ -214,3 +214,42 @@ def test_http_without_token_serves_localhost_and_blocks_rebinding(http_server: t
     assert big.status_code == 413
     # The server is still alive after the refusals.
     assert call_over_http(url).structured_content["tau"] > 0
+
+
+def test_garbage_on_stdin_does_not_stop_the_server(push_model: Path) -> None:
+    init = {
+        "jsonrpc": "2.0",
+        "id": 1,
+        "method": "initialize",
+        "params": {"protocolVersion": "2025-06-18", "capabilities": {}, "clientInfo": {"name": "t", "version": "0"}},
+    }
+    call = {"jsonrpc": "2.0", "method": "tools/call", "params": {"name": "list_components"}}
+    lines = [
+        json.dumps(init),
+        json.dumps({"jsonrpc": "2.0", "method": "notifications/initialized"}),
+        "this is not json",
+        '{"jsonrpc": "2.0", "id": 9, "method": 5}',
+        "\x00" * 64,
+        json.dumps({**call, "id": 2, "params": {**call["params"], "arguments": {"category": [1, 2]}}}),
+        json.dumps({**call, "id": 3, "params": {**call["params"], "arguments": {"category": "grasp"}}}),
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "crwm.server", "--model", str(push_model)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, **ENV},
+    )
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write("\n".join(lines) + "\n")
+    proc.stdin.flush()
+    answers: dict[int, Any] = {}
+    while 3 not in answers:
+        msg = json.loads(proc.stdout.readline())
+        answers[msg["id"]] = msg
+    proc.stdin.close()
+    proc.wait(timeout=30)
+    assert answers[2]["result"]["isError"] is True and "category" in answers[2]["result"]["content"][0]["text"]
+    assert answers[3]["result"]["isError"] is False
+    assert {c["category"] for c in answers[3]["result"]["structuredContent"]["components"]} == {"grasp"}
