@@ -10,10 +10,13 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from crwm import __version__
 from crwm.errors import CRWMError
+
+if TYPE_CHECKING:
+    from crwm.server.server import ServerConfig
 
 TOKEN_ENV = "CRWM_SERVE_TOKEN"
 DEFAULT_MAX_REQUEST_BYTES = 1024 * 1024
@@ -59,7 +62,7 @@ class BearerToken:
 
 
 def serve(
-    config: Any = None,
+    config: ServerConfig | None = None,
     transport: str = "stdio",
     host: str = "127.0.0.1",
     port: int = 8000,
@@ -89,8 +92,8 @@ def serve(
             allowed_hosts=[f"{n}:*" for n in names],
             allowed_origins=[f"{scheme}://{n}:*" for n in names for scheme in ("http", "https")],
         )
-        if not token:
-            log.warning("crwm-serve listens on %s without a token: anyone who can reach it can call the tools.", host)
+    if not _is_loopback(host) and not token:
+        log.warning("crwm-serve listens on %s without a token: anyone who can reach it can call the tools.", host)
     app = server.streamable_http_app(host=host, max_request_body_size=max_request_bytes, transport_security=security)
     asgi: Any = BearerToken(app, token) if token else app
     print(
@@ -177,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _check_inputs(config: Any) -> None:
+def _check_inputs(config: ServerConfig) -> None:
     """Load what the user named at start-up, so that a wrong path fails now and not at the first call."""
     from crwm.pool import load_pool
     from crwm.tools.model import load_graph
