@@ -336,3 +336,45 @@ def test_prompt_and_resource_errors_name_the_fix(push_model: Path, tmp_path: Pat
     graph, unknown, alive = with_client(ServerConfig(model=tmp_path / "absent.json"), resources)
     assert "does not exist" in graph and "crwm distill" in graph
     assert unknown != "no error" and alive == "alive"
+
+
+def test_evaluate_offline_auc_reads_packaged_trajectories_and_refuses_other_paths(
+    push_model: Path, tmp_path: Path
+) -> None:
+    pytest.importorskip("crwm.tools.auc")
+    from crwm.server.server import default_trajectory_root
+    from crwm.tools.synthesize import synthesize_reward
+
+    if not (default_trajectory_root() / "FetchPush-v4.parquet").is_file():
+        pytest.skip("the packaged FetchPush-v4 trajectories are not installed")
+    code = synthesize_reward(task="FetchPush-v4", model=push_model).code
+    outside = tmp_path / "elsewhere.parquet"
+    outside.write_bytes((default_trajectory_root() / "FetchPush-v4.parquet").read_bytes())
+    allowed = tmp_path / "allowed"
+    allowed.mkdir()
+    (allowed / "push.parquet").write_bytes(outside.read_bytes())
+
+    async def body(c: Client) -> Any:
+        listing = json.loads((await c.read_resource("crwm://trajectories")).contents[0].text)
+        packaged = await c.call_tool("evaluate_offline_auc", {"code": code, "trajectories": "FetchPush-v4.parquet"})
+        refused = await c.call_tool("evaluate_offline_auc", {"code": code, "trajectories": str(outside)})
+        escaped = await c.call_tool(
+            "evaluate_offline_auc", {"code": code, "trajectories": str(allowed / ".." / "elsewhere.parquet")}
+        )
+        inside = await c.call_tool(
+            "evaluate_offline_auc", {"code": code, "trajectories": str(allowed / "push.parquet")}
+        )
+        return listing, packaged, refused, escaped, inside
+
+    listing, packaged, refused, escaped, inside = with_client(
+        ServerConfig(model=push_model, allow_dirs=(allowed,)), body
+    )
+    assert "FetchPush-v4.parquet" in listing[str(default_trajectory_root().resolve())]
+    assert str(allowed.resolve()) in listing
+    assert not packaged.is_error, packaged.content
+    r = packaged.structured_content
+    assert 0.0 <= r["auc"] <= 1.0 and r["n_success"] > 0 and r["n_failure"] > 0 and r["trajectories"] == []
+    assert {c["name"] for c in r["components"]} >= {"hand_object_distance", "object_goal_distance"}
+    for bad in (refused, escaped):
+        assert bad.is_error and "outside the allowed" in bad.content[0].text
+    assert not inside.is_error and inside.structured_content["auc"] == r["auc"]
