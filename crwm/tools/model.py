@@ -22,10 +22,14 @@ def load_graph(model: str | Path | None = None) -> CausalGraph:
         if model is None
         else (str(Path(model).resolve()), Path(model).stat().st_mtime if Path(model).exists() else -1.0)
     )
-    if key not in _cache:
+    graph = _cache.get(key)
+    if graph is None:
+        # Built before it is published, and returned from the local name: a server calls this from
+        # many threads at once, and another thread may clear the cache between two lines here.
+        graph = CausalGraph(load_artifact(model))
         _cache.clear()
-        _cache[key] = CausalGraph(load_artifact(model))
-    return _cache[key]
+        _cache[key] = graph
+    return graph
 
 
 def provenance_warnings(artifact: CRWMArtifact) -> list[str]:
