@@ -117,7 +117,9 @@ def test_branches_fail_closed_to_unknown() -> None:
 
 
 def test_spurious_name_without_any_carrier_is_unknown_with_why() -> None:
-    report = validate_reward_code(EUREKA, spurious=["object_velocity"], task="FetchPush-v4")
+    # Without a task there are no component sources, and no observation key names object_velocity.
+    space = {"grip_pos": [3], "object_pos": [3], "goal_pos": [3], "object_velp": [3]}
+    report = validate_reward_code(EUREKA, spurious=["object_velocity"], observation_space=space)
     (v,) = report.verdicts
     assert v.verdict == "unknown" and v.terms == ["object_velocity"] and "no observation carries it" in v.why
 
