@@ -111,7 +111,9 @@ def peer_dagma(data: LaggedData) -> np.ndarray:
     return np.abs(L)
 
 
-def peer_nonlinear(data: LaggedData, seed: int, steps: int = 1500, hidden: int = 16, lam: float = 2e-3) -> np.ndarray:
+def peer_nonlinear(
+    data: LaggedData, seed: int, steps: int = 1500, hidden: int = 16, lam: float = 2e-3
+) -> np.ndarray:
     """A lagged MLP per target with a group-lasso on its inputs; score = norm of input j in net i."""
     torch.manual_seed(seed)
     n = data.n
@@ -165,7 +167,9 @@ def run_cell(
         raws[name] = get_provider(name).estimate(syn.macro, data.variables, PriorContext(seed=seed))
         m = metrics(np.abs(raws[name].M_raw), gt)
         row = gt.edges[-1, :-1]
-        score_auroc = float(roc_auc_score(row, np.abs(raws[name].M_raw[-1, :-1]))) if 0 < row.sum() < d else np.nan
+        score_auroc = (
+            float(roc_auc_score(row, np.abs(raws[name].M_raw[-1, :-1]))) if 0 < row.sum() < d else np.nan
+        )
         rows.append({**cell, "method": f"prior:{name}", **m, "score_row_auroc": score_auroc, "time": 0.0})
     cfg = base or DistillConfig()
     cfg = DistillConfig(**{**cfg.__dict__, "seed": seed, "gamma": gamma})
@@ -204,7 +208,9 @@ def run_cell(
 
 
 def load_done(path: Path) -> tuple[list[dict], set[tuple]]:
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    rows = (
+        [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    )
     return rows, {_cell_key(r) for r in rows}
 
 
@@ -296,7 +302,8 @@ def plot(summary: list[dict], path: Path) -> None:
     for ax, key in zip(axes, ("auroc", "f1"), strict=True):
         for k, m in enumerate(methods):
             vals = [
-                next((s[key] for s in summary if (s["d"], s["regime"], s["method"]) == (*c, m)), np.nan) for c in cells
+                next((s[key] for s in summary if (s["d"], s["regime"], s["method"]) == (*c, m)), np.nan)
+                for c in cells
             ]
             ax.bar(np.arange(len(cells)) + k * width, vals, width, label=m)
         ax.set_ylabel(key.upper())
@@ -338,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
                     }
                 )
             for N in (10, 20):
-                jobs.append({"d": 20, "regime": "flip", "seed": seed, "T": args.T, "runs_per_task": N, "gamma": 1.0})
+                jobs.append(
+                    {"d": 20, "regime": "flip", "seed": seed, "T": args.T, "runs_per_task": N, "gamma": 1.0}
+                )
         runs = out / "sweep.jsonl"
     else:
         for d in args.d:
@@ -355,19 +364,28 @@ def main(argv: list[str] | None = None) -> int:
                         }
                     )
         if not args.no_d50:
-            jobs.append({"d": 50, "regime": "flip", "seed": 0, "T": args.T, "runs_per_task": 30, "gamma": 1.0})
+            jobs.append(
+                {"d": 50, "regime": "flip", "seed": 0, "T": args.T, "runs_per_task": 30, "gamma": 1.0}
+            )
         runs = out / "runs.jsonl"
     rows, done = load_done(runs)
-    todo = [j for j in jobs if (j["d"], j["regime"], j["seed"], j["T"], j["runs_per_task"], j["gamma"]) not in done]
+    todo = [
+        j
+        for j in jobs
+        if (j["d"], j["regime"], j["seed"], j["T"], j["runs_per_task"], j["gamma"]) not in done
+    ]
     console.print(f"{len(jobs)} runs, {len(jobs) - len(todo)} already in {runs}")
     with Progress(console=console) as progress:
         bar = progress.add_task("distill bench", total=len(todo))
         for j in todo:
             progress.update(
                 bar,
-                description=f"d={j['d']} {j['regime']} seed={j['seed']} N={j['runs_per_task']} gamma={j['gamma']}",
+                description=f"d={j['d']} {j['regime']} seed={j['seed']} N={j['runs_per_task']} "
+                f"gamma={j['gamma']}",
             )
-            new = run_cell(j["d"], j["regime"], j["seed"], j["T"], args.ablations, j["runs_per_task"], j["gamma"])
+            new = run_cell(
+                j["d"], j["regime"], j["seed"], j["T"], args.ablations, j["runs_per_task"], j["gamma"]
+            )
             with runs.open("a") as f:
                 for r in new:
                     f.write(json.dumps(r) + "\n")
