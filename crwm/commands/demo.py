@@ -204,6 +204,7 @@ def write_report(steps: dict[str, Any], out: Path, graph_png: Path) -> Path:
         "|---|---|---|",
     ]
     lines.append(f"| from the CRWM | {_validation_line(steps['validation'])} | {_auc_cell(steps['auc'])} |")
+    isolation = steps["validation"].get("isolation") or "unknown"
     contrast = steps.get("contrast")
     if contrast:
         lines.append(
@@ -224,6 +225,8 @@ def write_report(steps: dict[str, Any], out: Path, graph_png: Path) -> Path:
         "",
         f"AUC: the probability that a successful recorded trajectory of {steps['task']} gets a higher mean reward than "
         f"a failed one (0.5 = chance), over {auc['n_pairs']} pairs from {sources}.",
+        "",
+        f"Reward code ran in the sandbox (isolation: {isolation}).",
         "",
         "Per-term AUCs of the synthesized reward (of the raw term, and of the term as it enters the total, i.e. "
         "with its coefficient's sign: a cost term separates well when its raw AUC is low):",
