@@ -86,8 +86,14 @@ def draw_png(graph: CausalGraph, path: str | Path, nodes: Iterable[str] | None =
     g.add_nodes_from(names)
     for e in edges:
         g.add_edge(e.source, e.target, weight=e.weight, sign=e.sign)
-    pos = nx.spring_layout(g, seed=0, k=1.5 / max(1, len(names)) ** 0.5)
-    fig, ax = plt.subplots(figsize=(12, 9), dpi=100)
+    # Layered drawing: score on the right, each node one column left of its nearest path to score,
+    # spurious nodes in the leftmost column.
+    hops = nx.single_source_shortest_path_length(g.reverse(copy=False), graph.score) if graph.score in g else {}
+    far = max(hops.values(), default=0) + 1
+    for v in g.nodes:
+        g.nodes[v]["layer"] = far - hops.get(v, far)
+    pos = nx.multipartite_layout(g, subset_key="layer", align="vertical", scale=1.0)
+    fig, ax = plt.subplots(figsize=(4 + 3 * far, 2 + 0.9 * max(1, len(names)) ** 0.8), dpi=100)
     colors = ["#d62728" if v == graph.score else ("#9ecae1" if graph.is_valid(v) else "#dddddd") for v in g.nodes]
     sizes = [1800 if v == graph.score else 900 for v in g.nodes]
     nx.draw_networkx_nodes(g, pos, node_color=colors, node_size=sizes, ax=ax)
@@ -100,9 +106,13 @@ def draw_png(graph: CausalGraph, path: str | Path, nodes: Iterable[str] | None =
         arrows=True,
         arrowsize=14,
         node_size=sizes,
+        connectionstyle="arc3,rad=0.08",
         ax=ax,
     )
-    ax.set_title(title or f"CRWM graph (tau = {graph.tau:.3g}; blue valid, grey spurious, red score)")
+    ax.set_title(
+        (title or f"CRWM graph (tau = {graph.tau:.3g})")
+        + "\nnodes: blue valid, grey spurious, red score; edges: blue +, orange -, width = weight"
+    )
     ax.axis("off")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
