@@ -22,6 +22,7 @@ COMMANDS = (
     "crwm.commands.distill",
     "crwm.commands.auc",
     "crwm.commands.trajectories",
+    "crwm.commands.demo",
 )
 
 

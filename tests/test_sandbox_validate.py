@@ -117,13 +117,16 @@ def test_branches_fail_closed_to_unknown() -> None:
 
 
 def test_zero_weighted_term_without_an_observation_is_pruned_through_the_term() -> None:
-    report = validate_reward_code(EUREKA, spurious=["object_velocity"], task="FetchPush-v4")
+    # Without a task there are no component sources, and no observation key names object_velocity.
+    space = {"grip_pos": [3], "object_pos": [3], "goal_pos": [3], "object_velp": [3]}
+    report = validate_reward_code(EUREKA, spurious=["object_velocity"], observation_space=space)
     (v,) = report.verdicts
     assert v.verdict == "pruned" and v.inputs == [] and v.terms == ["object_velocity"]
 
 
 def test_spurious_name_without_any_carrier_is_unknown_with_why() -> None:
-    report = validate_reward_code(DERIVED, spurious=["object_angular_velocity"], task="FetchPush-v4")
+    space = {"grip_pos": [3], "object_pos": [3], "goal_pos": [3], "object_velr": [3]}
+    report = validate_reward_code(DERIVED, spurious=["object_angular_velocity"], observation_space=space)
     (v,) = report.verdicts
     assert v.verdict == "unknown" and v.terms == [] and "no observation carries it" in v.why
 
@@ -222,9 +225,11 @@ def test_cli_takes_spurious_components_from_a_graph(tmp_path: Path, capsys: pyte
     rc = cli_main(["validate", str(path), "--graph", str(graph), "--task", "FetchPush-v4", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
+    # hand_object_distance through its returned term; object_velocity through object_velp, its task
+    # source, which the reward never reads
     assert {v["component"]: v["verdict"] for v in out["verdicts"]} == {
         "hand_object_distance": "pruned",
-        "object_velocity": "unknown",
+        "object_velocity": "pruned",
     }
 
 
@@ -254,3 +259,9 @@ def test_derived_component_behind_a_threshold_is_present() -> None:
     report = validate_reward_code(code, spurious=["hand_object_distance"], task="FetchPush-v4")
     (v,) = report.verdicts
     assert v.verdict == "present" and v.static == "depends" and v.dynamic == "changed" and v.lines == [6]
+
+
+def test_task_component_sources_name_the_carrying_observation() -> None:
+    report = validate_reward_code(EUREKA, spurious=["object_velocity"], task="FetchPush-v4")
+    (v,) = report.verdicts
+    assert v.verdict == "pruned" and v.inputs == ["object_velp"] and v.terms == ["object_velocity"]
