@@ -62,7 +62,7 @@ def test_emd_prediction_matches_the_formula():
     with torch.no_grad():
         m.W.normal_()
         m.diag.uniform_()
-        m.net[-1].weight.normal_()
+        m.net[-1].weight.normal_()  # type: ignore[index, union-attr]
     s = torch.randn(16, n)
     inst = m.M_inv * (1 + m.M_trans(s))
     expected = torch.einsum("bij,bj->bi", inst, s) + m.diag * s

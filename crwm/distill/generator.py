@@ -291,8 +291,8 @@ def generate(
     steps = make_step_table(
         task=np.concatenate(cols["task"]).tolist(),
         run_id=np.concatenate(cols["run"]).tolist(),
-        episode=np.concatenate(cols["ep"]),
-        t=np.concatenate(cols["t"]),
+        episode=np.concatenate(cols["ep"]).tolist(),
+        t=np.concatenate(cols["t"]).tolist(),
         variables={v: S[:, i] for i, v in enumerate(gt.variables[:-1])},
         present={v: mask[:, i] for i, v in enumerate(gt.variables[:-1])},
         score=score01,

@@ -22,6 +22,8 @@ class EMD(nn.Module):
     prior mask, only the prior's edges).
     """
 
+    allowed: torch.Tensor
+
     def __init__(
         self, n: int, allowed: torch.Tensor, hidden: int = 32, bound: float = 2.0, emd: bool = True
     ) -> None:
@@ -33,10 +35,11 @@ class EMD(nn.Module):
         self.register_buffer("allowed", allowed.float())
         self.net: nn.Sequential | None = None
         if emd:
-            self.net = nn.Sequential(nn.Linear(n, hidden), nn.Tanh(), nn.Linear(hidden, n * n))
+            out = nn.Linear(hidden, n * n)
             # Start static: M_trans = 0, so the skeleton explains what it can before transients kick in.
-            nn.init.zeros_(self.net[-1].weight)
-            nn.init.zeros_(self.net[-1].bias)
+            nn.init.zeros_(out.weight)
+            nn.init.zeros_(out.bias)
+            self.net = nn.Sequential(nn.Linear(n, hidden), nn.Tanh(), out)
 
     @property
     def M_inv(self) -> torch.Tensor:

@@ -44,8 +44,8 @@ class DistillConfig:
     rho0: float = 1.0
     rho_max: float = 1e4
     outer: int = 6
-    inner: int = 400
-    batch: int = 1024
+    inner: int = 300
+    batch: int = 512
     lr: float = 3e-3
     hidden: int = 32
     bound: float = 2.0

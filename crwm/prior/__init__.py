@@ -30,8 +30,14 @@ class _NoPrior:
 register_provider("intervention", lambda arg: InterventionRegression())
 register_provider("fitness", lambda arg: FitnessRegression())
 register_provider("none", lambda arg: _NoPrior())
+
+
+def _checkpoint_factory(kind: str):  # type: ignore[no-untyped-def]
+    return lambda arg: CheckpointPrior(kind, arg)
+
+
 for _kind in ("avici", "limix", "cdfm"):
-    register_provider(_kind, lambda arg, k=_kind: CheckpointPrior(k, arg))
+    register_provider(_kind, _checkpoint_factory(_kind))
 
 __all__ = [
     "DEFAULT_PROVIDER",
