@@ -18,6 +18,7 @@ from crwm.distill.scoring import DEFAULT_EDGE_SCORE, EDGE_SCORES
 from crwm.errors import InputError
 from crwm.graph import CausalGraph
 from crwm.prior import DEFAULT_PROVIDER, PriorContext, get_provider, provider_names
+from crwm.task import list_tasks
 
 ABLATIONS = ("static", "no_prior", "hard_mask", "no_dag")
 TRUTH_FILE = "truth.json"  # written next to generated datasets; marks them synthetic
@@ -142,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
             provenance=provenance,
             checkpoint=ckpt,
             on_step=lambda done, total: progress.update(bar, completed=done),
+            descriptions={t.id: t.description for t in list_tasks() if t.id in tasks},
         )
     result.artifact.save(out)
     ckpt.unlink(missing_ok=True)

@@ -50,6 +50,8 @@ class GroundTruth:
     regime: str
     noise: float = 0.1
     tasks: dict[str, list[str]] = field(default_factory=dict)
+    # Each variable's spread: gates open above GATE_QUANTILE spreads (set by `generate` for the gate regime).
+    spread: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -70,6 +72,10 @@ class GroundTruth:
         valid = set(self.valid)
         return [v for v in self.variables[:-1] if v not in valid]
 
+    @property
+    def _spread(self) -> np.ndarray:
+        return np.ones(self.n) if self.spread is None else self.spread
+
     def multiplier(self, S: np.ndarray) -> np.ndarray:
         """1 + M_trans(s) for a batch of states S (b, n): shape (b, n, n); 1 for static edges."""
         b = S.shape[0]
@@ -81,10 +87,8 @@ class GroundTruth:
         if self.regime == "flip":
             out[:, rows, cols] = np.where(drive > 0, 1.0, -1.0)
         else:
-            out[:, rows, cols] = GATE_GAIN * (drive > GATE_QUANTILE * self._scale[self.gate_on[rows, cols]])
+            out[:, rows, cols] = GATE_GAIN * (drive > GATE_QUANTILE * self._spread[self.gate_on[rows, cols]])
         return out
-
-    _scale: np.ndarray = field(default_factory=lambda: np.ones(0), repr=False)
 
 
 def _ancestors(edges: np.ndarray, target: int) -> np.ndarray:
@@ -219,14 +223,14 @@ def _task_mask(gt: GroundTruth, task: str) -> np.ndarray:
 
 def _prepare_scale(gt: GroundTruth, rng: np.random.Generator) -> None:
     """Gate thresholds need each driver's spread; estimate it from a static-skeleton pilot run."""
-    gt._scale = np.ones(gt.n)
+    gt.spread = np.ones(gt.n)
     if gt.regime != "gate":
         return
     pilot = GroundTruth(
         gt.variables, gt.M_inv, gt.diag, np.zeros_like(gt.transient), gt.gate_on, "none", gt.noise
     )
     S = _simulate(pilot, np.ones(gt.n, bool), 4000, rng, np.zeros(gt.n))
-    gt._scale = S[500:].std(0) + 1e-12
+    gt.spread = S[500:].std(0) + 1e-12
 
 
 def _simulate(

@@ -57,7 +57,12 @@ class Distilled:
 
 
 def estimate_prior(
-    macro: pa.Table | None, variables: list[str], provider: str, seed: int = 0, bootstrap: int = 50
+    macro: pa.Table | None,
+    variables: list[str],
+    provider: str,
+    seed: int = 0,
+    bootstrap: int = 50,
+    descriptions: dict[str, str] | None = None,
 ) -> RawPrior:
     if provider == "none":
         return no_prior(variables)
@@ -65,7 +70,7 @@ def estimate_prior(
         raise DatasetError(
             f"prior provider {provider!r} needs a macro table ({MACRO_FILE}); add it or use --prior none."
         )
-    raw = get_provider(provider).estimate(macro, variables, PriorContext(seed=seed, bootstrap=bootstrap))
+    raw = get_provider(provider).estimate(macro, variables, PriorContext(descriptions or {}, seed, bootstrap))
     if raw.variables != variables:
         raise InputError(
             f"prior provider {provider!r} returned variables {raw.variables}, expected {variables}."
@@ -83,13 +88,18 @@ def distill_tables(
     provenance: Provenance | None = None,
     checkpoint: str | Path | None = None,
     on_step: Callable[[int, int], None] | None = None,
+    descriptions: dict[str, str] | None = None,
 ) -> Distilled:
-    """Distill a CRWM from the tables; returns the artifact and what went into it."""
+    """Distill a CRWM from the tables; returns the artifact and what went into it.
+
+    `descriptions` (task id -> text) reach the prior provider, for priors that read language.
+    """
     if edge_score not in EDGE_SCORES:
         raise InputError(f"edge score {edge_score!r} is unknown; choose one of {', '.join(EDGE_SCORES)}.")
     tr = transition_pairs(steps)
     data = standardize(tr)
-    raw = estimate_prior(macro, data.variables, "none" if config.prior == "none" else provider, config.seed)
+    name = "none" if config.prior == "none" else provider
+    raw = estimate_prior(macro, data.variables, name, config.seed, descriptions=descriptions)
     scale = lag_scale(data)
     M_prior, M_conf = to_prior(raw, scale, prior_scale)
     result = fit(data, M_prior, M_conf, config, checkpoint=checkpoint, on_step=on_step)
