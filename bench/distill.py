@@ -123,9 +123,9 @@ def peer_nonlinear(
     opt = torch.optim.Adam([W1, b1, W2], lr=3e-3)
     gen = torch.Generator().manual_seed(seed)
     for _ in range(steps):
-        idx = torch.randint(data.prev.shape[0], (1024,), generator=gen)
+        idx = torch.randint(data.prev.shape[0], (512,), generator=gen)
         x, y, m = data.prev[idx], data.next[idx], data.mask[idx]
-        hid = torch.tanh((W1[None] * x[:, None, None, :]).sum(-1) + b1)  # (b, n, hidden)
+        hid = torch.tanh(torch.einsum("bj,ihj->bih", x, W1) + b1)  # (b, n, hidden)
         pred = (hid * W2).sum(-1)
         loss = ((pred - y) ** 2 * m).sum() / m.sum() + lam * W1.norm(dim=1).sum()
         opt.zero_grad()
