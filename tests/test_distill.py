@@ -133,6 +133,8 @@ def test_ablation_switches_change_what_is_fitted(flip):
     assert np.all(hard.M_inv[prior == 0] == 0)
     no_dag = fit(data, prior, np.abs(prior), DistillConfig(**small, dag=False))
     assert no_dag.history[0]["lambda"] == 0 and no_dag.history[0]["rho"] == 0
+    with pytest.raises(InputError, match="hard-mask"):
+        fit(data, None, None, DistillConfig(**small, prior="hard"))
     with pytest.raises(InputError, match="prior mode"):
         DistillConfig(prior="strict")  # type: ignore[arg-type]
 

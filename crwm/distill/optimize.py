@@ -187,6 +187,8 @@ def fit(
         raise InputError(f"M_prior/M_conf must be ({n}, {n}) over {data.variables}.")
     allowed = candidate_mask(n)
     if config.prior == "hard":
+        if not (P != 0).any():
+            raise InputError("the hard-mask ablation needs a prior with edges; pick a provider or use soft.")
         allowed = allowed & (P != 0)
         C = np.zeros((n, n))
     torch.manual_seed(config.seed)
