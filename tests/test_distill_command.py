@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from crwm.artifact import load_artifact
+from crwm.cli import main
 from crwm.commands import distill as distill_command
 from crwm.distill.generator import generate, write_dataset
 from crwm.distill.world import EDGES, default_world
@@ -79,6 +80,8 @@ def test_bad_invocations_say_how_to_fix_them(dataset, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match="steps.parquet"):
         run(str(tmp_path / "empty"), "--out", str(tmp_path / "x.json"))
+    # Through the real command line the same problem is a one-line error and exit status 2.
+    assert main(["distill", str(tmp_path / "empty"), "--out", str(tmp_path / "x.json")]) == 2
 
 
 @pytest.mark.skipif(not RELEASED.is_file(), reason="the released BiDexHands file is not present")
