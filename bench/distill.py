@@ -275,7 +275,7 @@ def render(summary: list[dict], title: str) -> tuple[Table, str]:
     ]
     table = Table(title=title)
     for c in cols:
-        table.add_column(c)
+        table.add_column(c, no_wrap=c == "method")
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in sorted(summary, key=lambda s: (s["d"], s["regime"], _order(s["method"]))):
         cells = [
@@ -310,7 +310,7 @@ def plot(summary: list[dict], path: Path) -> None:
         ax.set_ylim(0.4, 1.0)
         ax.grid(axis="y", alpha=0.3)
     axes[1].set_xticks(np.arange(len(cells)) + 0.4 - width / 2, [f"d={d}\n{r}" for d, r in cells])
-    axes[0].legend(ncol=3, fontsize=7)
+    axes[1].legend(ncol=3, fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
