@@ -8,7 +8,7 @@ import torch
 from sklearn.metrics import roc_auc_score
 
 from crwm.dataset import transition_pairs, validate_macro_table, validate_step_table
-from crwm.distill import DistillConfig, distill_tables, edge_scores, fit, standardize
+from crwm.distill import DEFAULT_EDGE_SCORE, DistillConfig, distill_tables, edge_scores, fit, standardize
 from crwm.distill.generator import generate, ground_truth_from_edges, random_ground_truth
 from crwm.distill.model import EMD, dag_h
 from crwm.errors import InputError
@@ -161,6 +161,6 @@ def test_distill_tables_writes_a_consistent_artifact(flip):
     assert a.metrics["h"] == pytest.approx(out.fit.h) and a.metrics["history"]
     graph = CausalGraph(a)
     assert graph.tau == pytest.approx(a.metrics["tau"])
-    assert np.array_equal(a.matrix("edge_score"), out.scores["contribution_root"])
+    assert np.array_equal(a.matrix("edge_score"), out.scores[DEFAULT_EDGE_SCORE])
     cls = graph.classify()
     assert sorted(cls.valid + cls.spurious) == sorted(flip.truth.variables[:-1])

@@ -9,7 +9,8 @@ edges. The alternatives average what the model actually does over the data:
 and their square roots (`*_root`). 2-means on magnitudes is pulled by the heavy upper tail of a few
 strong edges (a standardized edge can reach 2.5 next to typical 0.3), which leaves weak true edges
 in the low cluster; the square root compresses that tail without changing the ranking.
-bench/distill.py compares them; DEFAULT_EDGE_SCORE is its choice.
+bench/distill.py compares them; DEFAULT_EDGE_SCORE is its choice (best mean F1 and valid/spurious
+accuracy at d = 20 over flip, gate and none; contribution_root was a close second).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ EDGE_SCORES: tuple[str, ...] = (
     "mean_inst_root",
     "contribution_root",
 )
-DEFAULT_EDGE_SCORE = "contribution_root"
+DEFAULT_EDGE_SCORE = "mean_inst_root"
 
 
 @torch.no_grad()
