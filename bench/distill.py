@@ -6,6 +6,7 @@ One command, one table:
     python bench/distill.py --d 10 20 --seeds 2 --no-d50 # a reduced grid
     python bench/distill.py --ablations                  # adds no-prior, hard-mask, no-DAG, raw-prior rows
     python bench/distill.py --sweep                      # gamma in {0.1, 1, 5}; N in {10, 20, 30} runs/task
+At d = 50 lagged DAGMA is skipped (about 5 h at its default schedule here), so that cell times the others.
 Every finished run is appended to `<out>/runs.jsonl`; a rerun skips what is there (resume). The table
 is printed and written to `<out>/table.md` with a PNG plot next to it. Metrics are over off-diagonal
 entries (self-loops are persistence, not edges) and exclude edges out of score.
@@ -39,6 +40,7 @@ from crwm.prior import get_provider, to_prior  # noqa: E402
 from crwm.prior.base import PriorContext, candidate_mask  # noqa: E402
 
 console = Console(width=200)
+DAGMA_MAX_D = 50  # lagged DAGMA is skipped from here on (see run_cell)
 
 
 def metrics(score: np.ndarray, gt: GroundTruth) -> dict[str, float]:
@@ -195,6 +197,10 @@ def run_cell(
         "dagma_lagged": lambda: peer_dagma(data),
         "nonlinear_lagged": lambda: peer_nonlinear(data, seed),
     }
+    if d >= DAGMA_MAX_D:
+        # Measured here: DagmaLinear on 2 x 51 stacked variables ran at ~10 iterations/s, so its default
+        # 180k-iteration schedule would take ~5 h; the d = 50 cell times the rest.
+        del peers["dagma_lagged"]
     for name, run in peers.items():
         t0 = time.perf_counter()
         S = run()
