@@ -20,6 +20,9 @@ COMMANDS = (
     "crwm.commands.graph",
     "crwm.commands.validate",
     "crwm.commands.distill",
+    "crwm.commands.auc",
+    "crwm.commands.trajectories",
+    "crwm.commands.demo",
 )
 
 
