@@ -6,6 +6,7 @@ One command, one table:
     python bench/distill.py --d 10 20 --seeds 2 --no-d50 # a reduced grid
     python bench/distill.py --ablations                  # adds no-prior, hard-mask, no-DAG, raw-prior rows
     python bench/distill.py --sweep                      # gamma in {0.1, 1, 5}; N in {10, 20, 30} runs/task
+At d = 50 lagged DAGMA is skipped (about 5 h at its default schedule here), so that cell times the others.
 Every finished run is appended to `<out>/runs.jsonl`; a rerun skips what is there (resume). The table
 is printed and written to `<out>/table.md` with a PNG plot next to it. Metrics are over off-diagonal
 entries (self-loops are persistence, not edges) and exclude edges out of score.
@@ -39,6 +40,7 @@ from crwm.prior import get_provider, to_prior  # noqa: E402
 from crwm.prior.base import PriorContext, candidate_mask  # noqa: E402
 
 console = Console(width=200)
+DAGMA_MAX_D = 50  # lagged DAGMA is skipped from here on (see run_cell)
 
 
 def metrics(score: np.ndarray, gt: GroundTruth) -> dict[str, float]:
@@ -123,9 +125,9 @@ def peer_nonlinear(
     opt = torch.optim.Adam([W1, b1, W2], lr=3e-3)
     gen = torch.Generator().manual_seed(seed)
     for _ in range(steps):
-        idx = torch.randint(data.prev.shape[0], (1024,), generator=gen)
+        idx = torch.randint(data.prev.shape[0], (512,), generator=gen)
         x, y, m = data.prev[idx], data.next[idx], data.mask[idx]
-        hid = torch.tanh((W1[None] * x[:, None, None, :]).sum(-1) + b1)  # (b, n, hidden)
+        hid = torch.tanh(torch.einsum("bj,ihj->bih", x, W1) + b1)  # (b, n, hidden)
         pred = (hid * W2).sum(-1)
         loss = ((pred - y) ** 2 * m).sum() / m.sum() + lam * W1.norm(dim=1).sum()
         opt.zero_grad()
@@ -195,6 +197,10 @@ def run_cell(
         "dagma_lagged": lambda: peer_dagma(data),
         "nonlinear_lagged": lambda: peer_nonlinear(data, seed),
     }
+    if d >= DAGMA_MAX_D:
+        # Measured here: DagmaLinear on 2 x 51 stacked variables ran at ~10 iterations/s, so its default
+        # 180k-iteration schedule would take ~5 h; the d = 50 cell times the rest.
+        del peers["dagma_lagged"]
     for name, run in peers.items():
         t0 = time.perf_counter()
         S = run()
@@ -275,7 +281,7 @@ def render(summary: list[dict], title: str) -> tuple[Table, str]:
     ]
     table = Table(title=title)
     for c in cols:
-        table.add_column(c)
+        table.add_column(c, no_wrap=c == "method")
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in sorted(summary, key=lambda s: (s["d"], s["regime"], _order(s["method"]))):
         cells = [
@@ -310,7 +316,7 @@ def plot(summary: list[dict], path: Path) -> None:
         ax.set_ylim(0.4, 1.0)
         ax.grid(axis="y", alpha=0.3)
     axes[1].set_xticks(np.arange(len(cells)) + 0.4 - width / 2, [f"d={d}\n{r}" for d, r in cells])
-    axes[0].legend(ncol=3, fontsize=7)
+    axes[1].legend(ncol=3, fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -8,7 +8,7 @@ import torch
 from sklearn.metrics import roc_auc_score
 
 from crwm.dataset import transition_pairs, validate_macro_table, validate_step_table
-from crwm.distill import DistillConfig, distill_tables, edge_scores, fit, standardize
+from crwm.distill import DEFAULT_EDGE_SCORE, DistillConfig, distill_tables, edge_scores, fit, standardize
 from crwm.distill.generator import generate, ground_truth_from_edges, random_ground_truth
 from crwm.distill.model import EMD, dag_h
 from crwm.errors import InputError
@@ -62,7 +62,7 @@ def test_emd_prediction_matches_the_formula():
     with torch.no_grad():
         m.W.normal_()
         m.diag.uniform_()
-        m.net[-1].weight.normal_()
+        m.net[-1].weight.normal_()  # type: ignore[index, union-attr]
     s = torch.randn(16, n)
     inst = m.M_inv * (1 + m.M_trans(s))
     expected = torch.einsum("bij,bj->bi", inst, s) + m.diag * s
@@ -133,6 +133,8 @@ def test_ablation_switches_change_what_is_fitted(flip):
     assert np.all(hard.M_inv[prior == 0] == 0)
     no_dag = fit(data, prior, np.abs(prior), DistillConfig(**small, dag=False))
     assert no_dag.history[0]["lambda"] == 0 and no_dag.history[0]["rho"] == 0
+    with pytest.raises(InputError, match="hard-mask"):
+        fit(data, None, None, DistillConfig(**small, prior="hard"))
     with pytest.raises(InputError, match="prior mode"):
         DistillConfig(prior="strict")  # type: ignore[arg-type]
 
@@ -159,6 +161,6 @@ def test_distill_tables_writes_a_consistent_artifact(flip):
     assert a.metrics["h"] == pytest.approx(out.fit.h) and a.metrics["history"]
     graph = CausalGraph(a)
     assert graph.tau == pytest.approx(a.metrics["tau"])
-    assert np.array_equal(a.matrix("edge_score"), out.scores["contribution_root"])
+    assert np.array_equal(a.matrix("edge_score"), out.scores[DEFAULT_EDGE_SCORE])
     cls = graph.classify()
     assert sorted(cls.valid + cls.spurious) == sorted(flip.truth.variables[:-1])

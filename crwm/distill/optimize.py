@@ -44,8 +44,8 @@ class DistillConfig:
     rho0: float = 1.0
     rho_max: float = 1e4
     outer: int = 6
-    inner: int = 400
-    batch: int = 1024
+    inner: int = 300
+    batch: int = 512
     lr: float = 3e-3
     hidden: int = 32
     bound: float = 2.0
@@ -187,6 +187,8 @@ def fit(
         raise InputError(f"M_prior/M_conf must be ({n}, {n}) over {data.variables}.")
     allowed = candidate_mask(n)
     if config.prior == "hard":
+        if not (P != 0).any():
+            raise InputError("the hard-mask ablation needs a prior with edges; pick a provider or use soft.")
         allowed = allowed & (P != 0)
         C = np.zeros((n, n))
     torch.manual_seed(config.seed)
