@@ -30,7 +30,7 @@ test: $(VENV)/.dev
 	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo 'pytest collected no tests' >&2; exit 1; fi; exit $$rc
 
 bench: $(VENV)/.dev
-	$(PY) bench/run_all.py
+	for b in bench/*.py; do [ "$$b" = bench/__init__.py ] || $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info
