@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
-import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -17,6 +15,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from crwm import __version__
+from crwm.atomic import atomic_path
 from crwm.errors import ArtifactError
 
 FORMAT_VERSION = 1
@@ -112,13 +111,9 @@ class CRWMArtifact(BaseModel):
 
     def save(self, path: str | Path) -> Path:
         """Write as JSON atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            f.write(self.model_dump_json(indent=1))
-        os.replace(tmp, path)
-        return path
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(self.model_dump_json(indent=1))
+        return Path(path)
 
 
 def load_artifact(path: str | Path | None = None) -> CRWMArtifact:

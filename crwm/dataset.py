@@ -16,8 +16,6 @@ Macro table, one row per RL run (one do-intervention on the reward weights):
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from crwm.atomic import atomic_path
 from crwm.errors import DatasetError
 
 STEP_KEYS = ("task", "run_id", "episode", "t")
@@ -200,17 +199,9 @@ def _codes(col: pa.ChunkedArray) -> np.ndarray:
 
 def write_table(table: pa.Table, path: str | Path) -> Path:
     """Write a Parquet file atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return Path(path)
 
 
 def _read(path: str | Path, kind: bytes) -> pa.Table:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from crwm.atomic import atomic_path
 from crwm.dataset import Transitions
 from crwm.distill.model import EMD, dag_h, masked_mse, soft_fusion
 from crwm.errors import DatasetError, InputError
@@ -88,9 +87,7 @@ class LaggedData:
 def standardize(tr: Transitions) -> LaggedData:
     """Per-variable z-scores over the steps where the variable is present (pooled across tasks)."""
     if len(tr.prev) < 10:
-        raise DatasetError(
-            f"only {len(tr.prev)} transitions; distillation needs at least 10 consecutive steps."
-        )
+        raise DatasetError(f"only {len(tr.prev)} transitions; distillation needs at least 10 consecutive steps.")
     both = np.concatenate([tr.prev, tr.next])
     m = np.concatenate([tr.mask, tr.mask])
     cnt = m.sum(0)
@@ -101,16 +98,12 @@ def standardize(tr: Transitions) -> LaggedData:
     std = np.sqrt((((both - mean) ** 2) * m).sum(0) / cnt)
     const = [v for v, s in zip(tr.variables, std, strict=True) if s == 0]
     if const:
-        raise DatasetError(
-            f"variables {const} are constant wherever present; they carry no dynamics, drop them."
-        )
+        raise DatasetError(f"variables {const} are constant wherever present; they carry no dynamics, drop them.")
 
     def z(x: np.ndarray) -> torch.Tensor:
         return torch.tensor(np.where(tr.mask, (x - mean) / std, 0.0), dtype=torch.float32)
 
-    return LaggedData(
-        z(tr.prev), z(tr.next), torch.tensor(tr.mask, dtype=torch.float32), list(tr.variables), mean, std
-    )
+    return LaggedData(z(tr.prev), z(tr.next), torch.tensor(tr.mask, dtype=torch.float32), list(tr.variables), mean, std)
 
 
 def lag_scale(data: LaggedData) -> float:
@@ -158,15 +151,8 @@ def _key(config: DistillConfig, data: LaggedData, M_prior: np.ndarray, M_conf: n
 
 
 def _save(path: Path, state: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def fit(

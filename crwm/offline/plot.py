@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from crwm.atomic import atomic_path
 
 
 def plot_alignment(
@@ -29,8 +29,12 @@ def plot_alignment(
     fig, (ax_roc, ax_hist) = plt.subplots(1, 2, figsize=(10, 4.2))
     ax_roc.plot(fpr, tpr, color="tab:blue", lw=2, label=f"R̄ (AUC = {auc:.3f})")
     ax_roc.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="chance")
-    ax_roc.set(xlabel="false-positive rate (failures above threshold)",
-               ylabel="true-positive rate (successes above threshold)", xlim=(0, 1), ylim=(0, 1.01))
+    ax_roc.set(
+        xlabel="false-positive rate (failures above threshold)",
+        ylabel="true-positive rate (successes above threshold)",
+        xlim=(0, 1),
+        ylim=(0, 1.01),
+    )
     ax_roc.set_title("ROC of the mean reward R̄(τ)")
     ax_roc.legend(loc="lower right")
     both = np.concatenate([mean_success, mean_failure])
@@ -44,13 +48,9 @@ def plot_alignment(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

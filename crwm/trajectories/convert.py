@@ -14,8 +14,6 @@ gets that label on its last step and False before it, which is exactly what the 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from crwm.atomic import atomic_path
 from crwm.dataset import make_step_table
 from crwm.errors import InputError
 
@@ -59,8 +58,12 @@ def trajectory_table(tr: Trajectory) -> pa.Table:
     if success.size != T:
         raise InputError(f"trajectory {tr.episode}: {success.size} success values for {T} steps; give one per step.")
     table = make_step_table(
-        task=[tr.task] * T, run_id=[tr.run_id] * T, episode=[tr.episode] * T, t=list(range(T)),
-        variables={"success": success.astype(np.float64)}, score=success.astype(np.float64).tolist(),
+        task=[tr.task] * T,
+        run_id=[tr.run_id] * T,
+        episode=[tr.episode] * T,
+        t=list(range(T)),
+        variables={"success": success.astype(np.float64)},
+        score=success.astype(np.float64).tolist(),
         success=success.tolist(),
         observations={k: np.asarray(v, dtype=np.float64) for k, v in tr.observations.items()},
     )
@@ -81,41 +84,35 @@ def label_last_step(label: bool, T: int) -> np.ndarray:
 def write_trajectories(trajectories: Iterator[Trajectory], out: str | Path, row_group_steps: int = 65_536) -> dict:
     """Write trajectories to one Parquet step table atomically; returns counts."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-    os.close(fd)
     writer: pq.ParquetWriter | None = None
     pending: list[pa.Table] = []
     n_pending = n_traj = n_steps = n_success = 0
     seen: set[tuple[str, str, int]] = set()
-    try:
-        for tr in trajectories:
-            key = (tr.task, tr.run_id, tr.episode)
-            if key in seen:
-                raise InputError(f"trajectory {key} appears twice in the source; give each a distinct episode id.")
-            seen.add(key)
-            table = trajectory_table(tr)
+    with atomic_path(out) as tmp:
+        try:
+            for tr in trajectories:
+                key = (tr.task, tr.run_id, tr.episode)
+                if key in seen:
+                    raise InputError(f"trajectory {key} appears twice in the source; give each a distinct episode id.")
+                seen.add(key)
+                table = trajectory_table(tr)
+                if writer is None:
+                    writer = pq.ParquetWriter(tmp, table.schema)
+                elif table.schema != writer.schema:
+                    table = _conform(table, writer.schema, tr)
+                pending.append(table)
+                n_pending += table.num_rows
+                n_traj, n_steps, n_success = n_traj + 1, n_steps + table.num_rows, n_success + bool(tr.success[-1])
+                if n_pending >= row_group_steps:
+                    writer.write_table(pa.concat_tables(pending))
+                    pending, n_pending = [], 0
             if writer is None:
-                writer = pq.ParquetWriter(tmp, table.schema)
-            elif table.schema != writer.schema:
-                table = _conform(table, writer.schema, tr)
-            pending.append(table)
-            n_pending += table.num_rows
-            n_traj, n_steps, n_success = n_traj + 1, n_steps + table.num_rows, n_success + bool(tr.success[-1])
-            if n_pending >= row_group_steps:
+                raise InputError("the source holds no trajectories; nothing to convert.")
+            if pending:
                 writer.write_table(pa.concat_tables(pending))
-                pending, n_pending = [], 0
-        if writer is None:
-            raise InputError("the source holds no trajectories; nothing to convert.")
-        if pending:
-            writer.write_table(pa.concat_tables(pending))
-        writer.close()
-        os.replace(tmp, out)
-    finally:
-        if writer is not None and writer.is_open:
-            writer.close()
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        finally:
+            if writer is not None and writer.is_open:
+                writer.close()
     return {"path": str(out), "trajectories": n_traj, "steps": n_steps, "successes": n_success}
 
 
@@ -135,6 +132,7 @@ def _conform(table: pa.Table, schema: pa.Schema, tr: Trajectory) -> pa.Table:
 
 # --- ManiSkill3: trajectory.h5 (groups traj_<id>) + trajectory.json (env_info, episodes) ------------
 
+
 def _flatten_group(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
     import h5py
 
@@ -149,8 +147,9 @@ def _flatten_group(group: Any, prefix: str = "") -> dict[str, np.ndarray]:
     return out
 
 
-def read_maniskill(h5_path: str | Path, json_path: str | Path | None = None, task: str | None = None,
-                   run_id: str | None = None) -> Iterator[Trajectory]:
+def read_maniskill(
+    h5_path: str | Path, json_path: str | Path | None = None, task: str | None = None, run_id: str | None = None
+) -> Iterator[Trajectory]:
     """Trajectories of a ManiSkill3 recording, one episode at a time.
 
     `obs` (an array, or nested groups flattened to `agent_qpos`, `extra_tcp_pose`, …) holds T+1 entries
@@ -166,8 +165,10 @@ def read_maniskill(h5_path: str | Path, json_path: str | Path | None = None, tas
     h5_path = Path(h5_path)
     json_path = Path(json_path) if json_path is not None else h5_path.with_suffix(".json")
     if not json_path.exists():
-        raise InputError(f"ManiSkill metadata {str(json_path)!r} not found; it sits next to the .h5 with the "
-                         "same name, or pass it explicitly.")
+        raise InputError(
+            f"ManiSkill metadata {str(json_path)!r} not found; it sits next to the .h5 with the "
+            "same name, or pass it explicitly."
+        )
     meta = json.loads(json_path.read_text())
     episodes = meta.get("episodes")
     if not isinstance(episodes, list):
@@ -184,10 +185,15 @@ def read_maniskill(h5_path: str | Path, json_path: str | Path | None = None, tas
                 raise InputError(f"{str(h5_path)!r} lacks group {name!r} listed in the JSON; the pair does not match.")
             g = f[name]
             if "obs" not in g:
-                raise InputError(f"{name} has no 'obs' (recorded with obs_mode='none'); replay it with state "
-                                 "observations, e.g. `python -m mani_skill.trajectory.replay_trajectory -o state`.")
-            obs = _flatten_group(g["obs"]) if isinstance(g["obs"], h5py.Group) else {
-                "state": np.asarray(g["obs"][()], dtype=np.float64)}
+                raise InputError(
+                    f"{name} has no 'obs' (recorded with obs_mode='none'); replay it with state "
+                    "observations, e.g. `python -m mani_skill.trajectory.replay_trajectory -o state`."
+                )
+            obs = (
+                _flatten_group(g["obs"])
+                if isinstance(g["obs"], h5py.Group)
+                else {"state": np.asarray(g["obs"][()], dtype=np.float64)}
+            )
             actions = np.asarray(g["actions"][()], dtype=np.float64) if "actions" in g else None
             T = int(actions.shape[0]) if actions is not None else _steps(obs, name) - 1
             obs = {k: (v[1:] if v.shape[0] == T + 1 else v) for k, v in obs.items()}
@@ -198,16 +204,20 @@ def read_maniskill(h5_path: str | Path, json_path: str | Path | None = None, tas
             elif "success" in ep:
                 success = label_last_step(bool(ep["success"]), T)
             else:
-                raise InputError(f"{name} records no success (neither per step in the .h5 nor in the JSON "
-                                 "episode); record with an env whose info has 'success'.")
+                raise InputError(
+                    f"{name} records no success (neither per step in the .h5 nor in the JSON "
+                    "episode); record with an env whose info has 'success'."
+                )
             reward = np.asarray(g["rewards"][()], dtype=np.float64) if "rewards" in g else None
             yield Trajectory(task, run_id, eid, obs, success, reward)
 
 
 # --- JSONL: one trajectory per line ------------------------------------------------------------------
 
-def read_jsonl(path: str | Path, task: str | None = None, run_id: str | None = None,
-               success_key: str = "success") -> Iterator[Trajectory]:
+
+def read_jsonl(
+    path: str | Path, task: str | None = None, run_id: str | None = None, success_key: str = "success"
+) -> Iterator[Trajectory]:
     """One trajectory per line: {"observations": {name: [per-step values]}, "success": bool | [bool per step],
     optional "task", "run_id", "episode", "reward": [per step]}. Read line by line."""
     path = Path(path)
@@ -230,10 +240,16 @@ def read_jsonl(path: str | Path, task: str | None = None, run_id: str | None = N
             success = label_last_step(bool(s), T) if isinstance(s, (bool, int, float)) else np.asarray(s, bool)
             t_task = rec.get("task", task)
             if not t_task:
-                raise InputError(f"{where} names no task; add \"task\" to each line or pass the task id.")
+                raise InputError(f'{where} names no task; add "task" to each line or pass the task id.')
             reward = np.asarray(rec["reward"], dtype=np.float64) if "reward" in rec else None
-            yield Trajectory(str(t_task), str(rec.get("run_id", run_id or path.stem)),
-                             int(rec.get("episode", lineno - 1)), obs, success, reward)
+            yield Trajectory(
+                str(t_task),
+                str(rec.get("run_id", run_id or path.stem)),
+                int(rec.get("episode", lineno - 1)),
+                obs,
+                success,
+                reward,
+            )
 
 
 # --- NPZ: arrays with a leading trajectory axis ------------------------------------------------------
@@ -241,8 +257,9 @@ def read_jsonl(path: str | Path, task: str | None = None, run_id: str | None = N
 NPZ_RESERVED = ("success", "length", "episode", "reward")
 
 
-def read_npz(path: str | Path, task: str | None = None, run_id: str | None = None,
-             success_key: str = "success") -> Iterator[Trajectory]:
+def read_npz(
+    path: str | Path, task: str | None = None, run_id: str | None = None, success_key: str = "success"
+) -> Iterator[Trajectory]:
     """Arrays of shape (n_trajectories, T, ...) per observation; `success` (n,) or (n, T); optional
     `length` (n,) for padded trajectories, `episode` (n,), `reward` (n, T). Loaded without pickle."""
     if not task:
@@ -253,7 +270,7 @@ def read_npz(path: str | Path, task: str | None = None, run_id: str | None = Non
             raise InputError(f"{path.name} has no {success_key!r} array; add one bool per trajectory or per step.")
         success = np.asarray(z[success_key])
         names = [k for k in z.files if k not in (*NPZ_RESERVED, success_key)]
-        obs = {k[len("obs."):] if k.startswith("obs.") else k: z[k] for k in names}
+        obs = {k[len("obs.") :] if k.startswith("obs.") else k: z[k] for k in names}
         n = success.shape[0]
         bad = {k: v.shape for k, v in obs.items() if v.ndim < 2 or v.shape[0] != n}
         if bad:
@@ -267,8 +284,14 @@ def read_npz(path: str | Path, task: str | None = None, run_id: str | None = Non
             if not 0 < L <= T:
                 raise InputError(f"{path.name}: length[{i}] = {L} is outside 1..{T}.")
             s = label_last_step(bool(success[i]), L) if success.ndim == 1 else success[i, :L].astype(bool)
-            yield Trajectory(task, run_id or path.stem, int(episode[i]), {k: v[i, :L] for k, v in obs.items()}, s,
-                             None if reward is None else reward[i, :L])
+            yield Trajectory(
+                task,
+                run_id or path.stem,
+                int(episode[i]),
+                {k: v[i, :L] for k, v in obs.items()},
+                s,
+                None if reward is None else reward[i, :L],
+            )
 
 
 def detect_format(path: str | Path) -> str:
@@ -279,8 +302,14 @@ def detect_format(path: str | Path) -> str:
     return found
 
 
-def convert(source: str | Path, out: str | Path, fmt: str | None = None, task: str | None = None,
-            run_id: str | None = None, success_key: str = "success") -> dict:
+def convert(
+    source: str | Path,
+    out: str | Path,
+    fmt: str | None = None,
+    task: str | None = None,
+    run_id: str | None = None,
+    success_key: str = "success",
+) -> dict:
     """Convert one source file into a step-table Parquet file."""
     fmt = fmt or detect_format(source)
     if fmt == "maniskill":
