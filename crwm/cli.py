@@ -13,6 +13,7 @@ from crwm.errors import CRWMError
 
 # Each module defines `register(subparsers)`, which adds its parser and sets `func(args) -> int`.
 COMMANDS = (
+    "crwm.commands.collect",
     "crwm.commands.components",
     "crwm.commands.graph",
 )

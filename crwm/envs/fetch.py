@@ -1,0 +1,166 @@
+"""Fetch tasks of gymnasium-robotics (Reach, Push, PickAndPlace, Slide, and a Lift variant).
+
+Privileged state is read from the MuJoCo model through the env's own objects. Velocities are in
+m/s and rad/s in the world frame (the env's own observation scales them by the control step).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from crwm.envs.base import Observations, TaskAdapter
+
+SUCCESS_DISTANCE = 0.05  # the envs' own distance_threshold
+LIFT_HEIGHT = 0.2  # FetchLift: the goal sits this far above the block's start
+LIFTED_HEIGHT = 0.05  # object_lifted: block clear of the table by this much
+REACH_REGION = 0.1  # FetchReach goal_reached: a coarse region around the goal, wider than success
+REACH_SHARE = 0.2  # object tasks: share of progress earned by bringing the gripper to the object
+
+
+def _register() -> None:
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+
+
+def _fraction_closed(d: float, d0: float) -> float:
+    return float(np.clip(1.0 - d / max(d0, 1e-6), 0.0, 1.0))
+
+
+class FetchAdapter(TaskAdapter):
+    """Shared state reading of the Fetch arm; `has_object` tasks add the block's state."""
+
+    has_object = True
+
+    def _make_base_env(self) -> gym.Env:
+        _register()
+        return gym.make(self.env_id, reward_type="dense")
+
+    def policy_observation(self, raw_obs: Any) -> np.ndarray:
+        return np.concatenate([raw_obs["observation"], raw_obs["desired_goal"]]).astype(np.float32)
+
+    def observations(
+        self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
+    ) -> Observations:
+        u = env.unwrapped
+        m, d, ut = u.model, u.data, u._utils
+        zeros = np.zeros(4)
+        grip_pos = ut.get_site_xpos(m, d, "robot0:grip").copy()
+        qpos, _ = ut.robot_get_obs(m, d, u._model_names.joint_names)
+        obs: Observations = {
+            "grip_pos": grip_pos,
+            "grip_velp": ut.get_site_xvelp(m, d, "robot0:grip").copy(),
+            "gripper_state": np.asarray(qpos[-2:], dtype=np.float64),
+            "goal_pos": np.asarray(u.goal, dtype=np.float64).copy(),
+            "action": np.asarray(action if action is not None else zeros, dtype=np.float64),
+            "prev_action": np.asarray(prev_action if prev_action is not None else zeros, dtype=np.float64),
+        }
+        if self.has_object:
+            from gymnasium_robotics.utils import rotations
+
+            object_pos = ut.get_site_xpos(m, d, "object0").copy()
+            obs.update(
+                object_pos=object_pos,
+                object_velp=ut.get_site_xvelp(m, d, "object0").copy(),
+                object_velr=ut.get_site_xvelr(m, d, "object0").copy(),
+                object_rot=np.asarray(
+                    rotations.mat2euler(ut.get_site_xmat(m, d, "object0")), dtype=np.float64
+                ),
+                object_rel_pos=object_pos - grip_pos,
+                finger_contact=self._finger_contact(u),
+                table_height=np.array([u.height_offset], dtype=np.float64),
+            )
+        return obs
+
+    @staticmethod
+    def _finger_contact(u: Any) -> np.ndarray:
+        """(left, right): whether each finger touches the block, from the active contacts."""
+        m, d = u.model, u.data
+        names = ("robot0:l_gripper_finger_link", "robot0:r_gripper_finger_link")
+        fingers = [m.body(n).id for n in names]
+        block = m.body("object0").id
+        touch = np.zeros(2)
+        for i in range(d.ncon):
+            b1, b2 = m.geom_bodyid[d.contact[i].geom1], m.geom_bodyid[d.contact[i].geom2]
+            for k, f in enumerate(fingers):
+                if {b1, b2} == {f, block}:
+                    touch[k] = 1.0
+        return touch
+
+    def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        goal = obs["goal_pos"]
+        out: dict[str, Any] = {
+            "hand_velocity": obs["grip_velp"],
+            "gripper_opening": float(np.sum(obs["gripper_state"])),
+            "action_magnitude": obs["action"],
+            "action_rate": obs["action"] - obs["prev_action"],
+            "success": float(self.success(obs)),
+        }
+        if not self.has_object:
+            d = float(np.linalg.norm(obs["grip_pos"] - goal))
+            out.update(hand_goal_distance=d, goal_reached=float(d < REACH_REGION))
+            return out
+        height = float(obs["object_pos"][2] - obs["table_height"][0])
+        to_goal = (goal - obs["object_pos"])[:2]
+        direction = to_goal / max(float(np.linalg.norm(to_goal)), 1e-6)
+        out.update(
+            hand_object_distance=float(np.linalg.norm(obs["object_rel_pos"])),
+            object_goal_distance=float(np.linalg.norm(goal - obs["object_pos"])),
+            object_velocity=obs["object_velp"],
+            object_angular_velocity=obs["object_velr"],
+            object_height=height,
+            object_lifted=float(height > LIFTED_HEIGHT),
+            is_grasped=float(obs["finger_contact"].min()),
+            object_velocity_to_goal=float(obs["object_velp"][:2] @ direction),
+        )
+        return out
+
+    def _goal_error(self, obs: Mapping[str, np.ndarray]) -> float:
+        achieved = obs["object_pos"] if self.has_object else obs["grip_pos"]
+        return float(np.linalg.norm(achieved - obs["goal_pos"]))
+
+    def success(self, obs: Mapping[str, np.ndarray]) -> bool:
+        return self._goal_error(obs) < SUCCESS_DISTANCE
+
+    def progress(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
+        place = _fraction_closed(self._goal_error(obs), self._goal_error(initial))
+        if not self.has_object:
+            return place
+        reach = _fraction_closed(
+            float(np.linalg.norm(obs["object_rel_pos"])), float(np.linalg.norm(initial["object_rel_pos"]))
+        )
+        return REACH_SHARE * reach + (1.0 - REACH_SHARE) * place
+
+
+class FetchReach(FetchAdapter):
+    task_id = env_id = "FetchReach-v4"
+    has_object = False
+
+
+class FetchPush(FetchAdapter):
+    task_id = env_id = "FetchPush-v4"
+
+
+class FetchPickAndPlace(FetchAdapter):
+    task_id = env_id = "FetchPickAndPlace-v4"
+
+
+class FetchSlide(FetchAdapter):
+    task_id = env_id = "FetchSlide-v4"
+
+
+class FetchLift(FetchAdapter):
+    """FetchPickAndPlace with the goal straight above the block: lifting is the whole task."""
+
+    task_id = "FetchLift-v4"
+    env_id = "FetchPickAndPlace-v4"
+
+    def on_reset(self, env: gym.Env, raw_obs: Any) -> Any:
+        u = env.unwrapped
+        block = u._utils.get_site_xpos(u.model, u.data, "object0").copy()
+        u.goal = block + np.array([0.0, 0.0, LIFT_HEIGHT])
+        return {**raw_obs, "desired_goal": u.goal.copy()}
