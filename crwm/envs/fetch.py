@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from crwm.envs.base import Observations, TaskAdapter
@@ -43,18 +44,41 @@ class FetchAdapter(TaskAdapter):
     def policy_observation(self, raw_obs: Any) -> np.ndarray:
         return np.concatenate([raw_obs["observation"], raw_obs["desired_goal"]]).astype(np.float32)
 
+    def _ids(self, model: Any) -> dict[str, Any]:
+        """Site, body and joint indices of this model, looked up once (name lookups dominate otherwise)."""
+        cached = getattr(self, "_cached_ids", None)
+        if cached is not None and cached["model"] is model:
+            return cached
+        ids: dict[str, Any] = {"model": model, "grip": model.site("robot0:grip").id}
+        fingers = ("robot0:l_gripper_finger_joint", "robot0:r_gripper_finger_joint")
+        ids["finger_qpos"] = [int(model.jnt_qposadr[model.joint(j).id]) for j in fingers]
+        if self.has_object:
+            ids["object"] = model.site("object0").id
+            links = ("robot0:l_gripper_finger_link", "robot0:r_gripper_finger_link")
+            ids["finger_bodies"] = [model.body(b).id for b in links]
+            ids["block"] = model.body("object0").id
+        self._cached_ids = ids
+        return ids
+
+    @staticmethod
+    def _site_velocity(model: Any, data: Any, site: int) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame (linear m/s, angular rad/s) velocity of a site."""
+        res = np.zeros(6)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, res, 0)
+        return res[3:], res[:3]
+
     def observations(
         self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
     ) -> Observations:
         u = env.unwrapped
-        m, d, ut = u.model, u.data, u._utils
+        m, d = u.model, u.data
+        ids = self._ids(m)
         zeros = np.zeros(4)
-        grip_pos = ut.get_site_xpos(m, d, "robot0:grip").copy()
-        qpos, _ = ut.robot_get_obs(m, d, u._model_names.joint_names)
+        grip_pos = d.site_xpos[ids["grip"]].copy()
         obs: Observations = {
             "grip_pos": grip_pos,
-            "grip_velp": ut.get_site_xvelp(m, d, "robot0:grip").copy(),
-            "gripper_state": np.asarray(qpos[-2:], dtype=np.float64),
+            "grip_velp": self._site_velocity(m, d, ids["grip"])[0],
+            "gripper_state": d.qpos[ids["finger_qpos"]].astype(np.float64),
             "goal_pos": np.asarray(u.goal, dtype=np.float64).copy(),
             "action": np.asarray(action if action is not None else zeros, dtype=np.float64),
             "prev_action": np.asarray(prev_action if prev_action is not None else zeros, dtype=np.float64),
@@ -62,34 +86,32 @@ class FetchAdapter(TaskAdapter):
         if self.has_object:
             from gymnasium_robotics.utils import rotations
 
-            object_pos = ut.get_site_xpos(m, d, "object0").copy()
+            object_pos = d.site_xpos[ids["object"]].copy()
+            velp, velr = self._site_velocity(m, d, ids["object"])
+            rot = rotations.mat2euler(d.site_xmat[ids["object"]].reshape(3, 3))
             obs.update(
                 object_pos=object_pos,
-                object_velp=ut.get_site_xvelp(m, d, "object0").copy(),
-                object_velr=ut.get_site_xvelr(m, d, "object0").copy(),
-                object_rot=np.asarray(
-                    rotations.mat2euler(ut.get_site_xmat(m, d, "object0")), dtype=np.float64
-                ),
+                object_velp=velp,
+                object_velr=velr,
+                object_rot=np.asarray(rot, dtype=np.float64),
                 object_rel_pos=object_pos - grip_pos,
-                finger_contact=self._finger_contact(u),
+                finger_contact=self._finger_contact(m, d, ids),
                 table_height=np.array([u.height_offset], dtype=np.float64),
             )
         return obs
 
     @staticmethod
-    def _finger_contact(u: Any) -> np.ndarray:
+    def _finger_contact(m: Any, d: Any, ids: dict[str, Any]) -> np.ndarray:
         """(left, right): whether each finger touches the block, from the active contacts."""
-        m, d = u.model, u.data
-        names = ("robot0:l_gripper_finger_link", "robot0:r_gripper_finger_link")
-        fingers = [m.body(n).id for n in names]
-        block = m.body("object0").id
-        touch = np.zeros(2)
-        for i in range(d.ncon):
-            b1, b2 = m.geom_bodyid[d.contact[i].geom1], m.geom_bodyid[d.contact[i].geom2]
-            for k, f in enumerate(fingers):
-                if {b1, b2} == {f, block}:
-                    touch[k] = 1.0
-        return touch
+        if d.ncon == 0:
+            return np.zeros(2)
+        b1 = m.geom_bodyid[d.contact.geom1[: d.ncon]]
+        b2 = m.geom_bodyid[d.contact.geom2[: d.ncon]]
+        block = ids["block"]
+        touch = [
+            np.any(((b1 == f) & (b2 == block)) | ((b2 == f) & (b1 == block))) for f in ids["finger_bodies"]
+        ]
+        return np.asarray(touch, dtype=np.float64)
 
     def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
         goal = obs["goal_pos"]
