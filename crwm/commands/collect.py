@@ -132,5 +132,5 @@ def _tasks(args: argparse.Namespace) -> int:
             ("+" if pool.get(c).sense == "reward" else "-") + c for c in adapter.spec.components
         )
         table.add_row(task_id, cls.env_id, str(config.steps), config.fitness, comps)
-    Console(width=200).print(table)
+    Console().print(table)
     return 0
