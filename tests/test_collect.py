@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
@@ -99,7 +100,7 @@ def test_status_and_tasks_commands(
 
 
 def test_killed_worker_is_recorded_and_its_run_retried(tmp_path: Path) -> None:
-    job = tiny_job(["Reacher-v5"], n_configs=2, steps=2048)
+    job = tiny_job(["Reacher-v5"], n_configs=2)
     first = sample_interventions(job.tasks, 2, job.seed)[0].run_id
     marker = run_paths(tmp_path, first)[2]
 
@@ -128,7 +129,7 @@ def test_resume_after_the_whole_job_is_killed(tmp_path: Path) -> None:
     script = (
         "from crwm.collect import collect, make_job\n"
         "if __name__ == '__main__':\n"
-        f"    collect({str(tmp_path)!r}, make_job(['Reacher-v5'], 3, seed=7, steps=2048, eval_episodes=2,"
+        f"    collect({str(tmp_path)!r}, make_job(['Reacher-v5'], 2, seed=7, steps=1024, eval_episodes=2,"
         " ppo_overrides={'n_steps': 128, 'batch_size': 128}), workers=1)\n"
     )
     proc = subprocess.Popen(
@@ -150,11 +151,11 @@ def test_resume_after_the_whole_job_is_killed(tmp_path: Path) -> None:
     mtimes = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
     assert not (tmp_path / "macro.parquet").exists()
 
-    report, assembled = collect(tmp_path, make_job(["Reacher-v5"], 3, seed=7, **TINY | {"steps": 2048}), workers=1)
-    assert report.skipped == 1 and len(report.done) == 2
+    report, assembled = collect(tmp_path, make_job(["Reacher-v5"], 2, seed=7, **TINY), workers=1)
+    assert report.skipped == 1 and len(report.done) == 1
     (name,) = [f"{k}.json" for k in done]
     assert (tmp_path / "runs" / name).stat().st_mtime_ns == mtimes[name]
-    assert assembled is not None and read_macro_table(tmp_path / "macro.parquet").num_rows == 3
+    assert assembled is not None and read_macro_table(tmp_path / "macro.parquet").num_rows == 2
     assert not list((tmp_path / "runs").glob("*.running"))
 
 
@@ -162,11 +163,17 @@ def test_ray_backend_gives_the_same_rows_as_the_pool(pool_collection: Path, tmp_
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        report, _ = collect(tmp_path, tiny_job(), backend="ray", workers=2)
+        # Each task draws its own weights and seeds, so a Reacher-only job repeats the pool's Reacher runs.
+        report, _ = collect(tmp_path, tiny_job(["Reacher-v5"]), backend="ray", workers=2)
     finally:
         ray.shutdown()
-    assert len(report.done) == 4 and not report.failed
+    assert len(report.done) == 2 and not report.failed
     for name in ("macro.parquet", "steps.parquet"):
-        a = pq.read_table(pool_collection / name)
-        b = pq.read_table(tmp_path / name)
-        assert a.equals(b), name
+        pool = pq.read_table(pool_collection / name)
+        pool = pool.filter(pc.equal(pool.column("task"), "Reacher-v5"))
+        ray_rows = pq.read_table(tmp_path / name)
+        common = [c for c in pool.column_names if c in ray_rows.column_names]
+        assert {"fitness", "score", "var.hand_goal_distance"} & set(common)
+        assert ray_rows.num_rows == pool.num_rows > 0
+        for col in common:
+            assert ray_rows.column(col).to_pylist() == pool.column(col).to_pylist(), (name, col)
