@@ -7,7 +7,7 @@ import pytest
 
 from crwm.envs import adapter_ids, get_adapter
 from crwm.errors import InputError
-from crwm.pool import load_pool
+from crwm.pool import load_pool, node_value
 from crwm.task import get_task, list_tasks
 
 pytest.importorskip("gymnasium_robotics")
@@ -57,6 +57,9 @@ def test_observations_components_and_score_follow_the_spec(task_id: str) -> None
         assert reward == pytest.approx(expected)
         # the same values come from the adapter's functions on the recorded observations
         assert adapter.component_values(info["obs"]) == info["components"]
+        raw = adapter.raw_components(info["obs"])
+        for c in spec.components:  # the pool's node_value rule, whatever the fast path does
+            assert info["components"][c] == pytest.approx(float(node_value(pool.get(c), raw[c])))
     env.close()
 
 

@@ -39,8 +39,7 @@ from crwm.envs.mujoco import Pusher, Reacher
 from crwm.errors import InputError
 
 ADAPTERS: dict[str, type[TaskAdapter]] = {
-    cls.task_id: cls
-    for cls in (FetchReach, FetchPush, FetchPickAndPlace, FetchSlide, FetchLift, Reacher, Pusher)
+    cls.task_id: cls for cls in (FetchReach, FetchPush, FetchPickAndPlace, FetchSlide, FetchLift, Reacher, Pusher)
 }
 
 

@@ -2,16 +2,31 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from crwm.pool import Pool, load_pool, node_value
+from crwm.pool import Component, Pool, load_pool, node_value
 from crwm.task import TaskSpec, call_reward, get_task
 
 Observations = dict[str, np.ndarray]
+
+
+def norm(v: np.ndarray) -> float:
+    """Euclidean norm of a small vector (np.linalg.norm costs ~15 us per call, this ~1 us)."""
+    return math.sqrt(float(np.dot(v, v)))
+
+
+def _reduce(component: Component, value: Any) -> float:
+    """crwm.pool.node_value for one step, with a fast path for Python floats (most components)."""
+    if isinstance(value, float):
+        if component.node_value == "indicator":
+            return float(value > 0.5)
+        return abs(value) if component.node_value == "norm" else value
+    return float(node_value(component, value))  # type: ignore[arg-type]
 
 
 class TaskAdapter:
@@ -28,6 +43,7 @@ class TaskAdapter:
     def __init__(self, pool: Pool | None = None) -> None:
         self.spec: TaskSpec = get_task(self.task_id)
         self.pool = pool or load_pool()
+        self._components = [self.pool.get(c) for c in self.spec.components]
 
     # --- what subclasses provide -------------------------------------------------------------
     def _make_base_env(self) -> gym.Env:
@@ -63,7 +79,7 @@ class TaskAdapter:
     def component_values(self, obs: Mapping[str, np.ndarray]) -> dict[str, float]:
         """Each spec component as the scalar structural variable (the pool's node_value rule)."""
         raw = self.raw_components(obs)
-        return {name: float(node_value(self.pool.get(name), raw[name])) for name in self.spec.components}
+        return {c.name: _reduce(c, raw[c.name]) for c in self._components}
 
     def score(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
         """The per-step score variable: 1 on success, else the task progress."""

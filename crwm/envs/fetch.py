@@ -13,7 +13,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from crwm.envs.base import Observations, TaskAdapter
+from crwm.envs.base import Observations, TaskAdapter, norm
 
 SUCCESS_DISTANCE = 0.05  # the envs' own distance_threshold
 LIFT_HEIGHT = 0.2  # FetchLift: the goal sits this far above the block's start
@@ -108,9 +108,7 @@ class FetchAdapter(TaskAdapter):
         b1 = m.geom_bodyid[d.contact.geom1[: d.ncon]]
         b2 = m.geom_bodyid[d.contact.geom2[: d.ncon]]
         block = ids["block"]
-        touch = [
-            np.any(((b1 == f) & (b2 == block)) | ((b2 == f) & (b1 == block))) for f in ids["finger_bodies"]
-        ]
+        touch = [np.any(((b1 == f) & (b2 == block)) | ((b2 == f) & (b1 == block))) for f in ids["finger_bodies"]]
         return np.asarray(touch, dtype=np.float64)
 
     def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
@@ -123,15 +121,15 @@ class FetchAdapter(TaskAdapter):
             "success": float(self.success(obs)),
         }
         if not self.has_object:
-            d = float(np.linalg.norm(obs["grip_pos"] - goal))
+            d = norm(obs["grip_pos"] - goal)
             out.update(hand_goal_distance=d, goal_reached=float(d < REACH_REGION))
             return out
         height = float(obs["object_pos"][2] - obs["table_height"][0])
         to_goal = (goal - obs["object_pos"])[:2]
-        direction = to_goal / max(float(np.linalg.norm(to_goal)), 1e-6)
+        direction = to_goal / max(norm(to_goal), 1e-6)
         out.update(
-            hand_object_distance=float(np.linalg.norm(obs["object_rel_pos"])),
-            object_goal_distance=float(np.linalg.norm(goal - obs["object_pos"])),
+            hand_object_distance=norm(obs["object_rel_pos"]),
+            object_goal_distance=norm(goal - obs["object_pos"]),
             object_velocity=obs["object_velp"],
             object_angular_velocity=obs["object_velr"],
             object_height=height,
@@ -143,7 +141,7 @@ class FetchAdapter(TaskAdapter):
 
     def _goal_error(self, obs: Mapping[str, np.ndarray]) -> float:
         achieved = obs["object_pos"] if self.has_object else obs["grip_pos"]
-        return float(np.linalg.norm(achieved - obs["goal_pos"]))
+        return norm(achieved - obs["goal_pos"])
 
     def success(self, obs: Mapping[str, np.ndarray]) -> bool:
         return self._goal_error(obs) < SUCCESS_DISTANCE
@@ -152,9 +150,7 @@ class FetchAdapter(TaskAdapter):
         place = _fraction_closed(self._goal_error(obs), self._goal_error(initial))
         if not self.has_object:
             return place
-        reach = _fraction_closed(
-            float(np.linalg.norm(obs["object_rel_pos"])), float(np.linalg.norm(initial["object_rel_pos"]))
-        )
+        reach = _fraction_closed(norm(obs["object_rel_pos"]), norm(initial["object_rel_pos"]))
         return REACH_SHARE * reach + (1.0 - REACH_SHARE) * place
 
 

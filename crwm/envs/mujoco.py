@@ -9,7 +9,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from crwm.envs.base import Observations, TaskAdapter
+from crwm.envs.base import Observations, TaskAdapter, norm
 
 REACHER_SUCCESS = 0.02  # fingertip within 2 cm of the target
 REACHER_REGION = 0.05  # goal_reached: the coarser region around the target
@@ -59,7 +59,7 @@ class Reacher(MujocoAdapter):
         }
 
     def _distance(self, obs: Mapping[str, np.ndarray]) -> float:
-        return float(np.linalg.norm(obs["fingertip_pos"] - obs["target_pos"]))
+        return norm(obs["fingertip_pos"] - obs["target_pos"])
 
     def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
         d = self._distance(obs)
@@ -100,11 +100,11 @@ class Pusher(MujocoAdapter):
 
     @staticmethod
     def _object_goal(obs: Mapping[str, np.ndarray]) -> float:
-        return float(np.linalg.norm((obs["object_pos"] - obs["goal_pos"])[:2]))
+        return norm((obs["object_pos"] - obs["goal_pos"])[:2])
 
     @staticmethod
     def _hand_object(obs: Mapping[str, np.ndarray]) -> float:
-        return float(np.linalg.norm(obs["tips_arm"] - obs["object_pos"]))
+        return norm(obs["tips_arm"] - obs["object_pos"])
 
     def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
         return {
