@@ -89,10 +89,12 @@ def test_rerun_skips_done_runs_and_refuses_another_job(pool_collection: Path) ->
 
 
 def test_status_and_tasks_commands(
-    pool_collection: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    pool_collection: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("COLUMNS", "200")  # rich tables fold long task ids in narrow captures
-    assert main(["collect", "status", str(pool_collection)]) == 0
+    png = tmp_path / "fitness.png"
+    assert main(["collect", "status", str(pool_collection), "--plot", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
     out = capsys.readouterr().out
     assert "Reacher-v5" in out and "macro.parquet + steps.parquet present" in out
     assert main(["collect", "tasks"]) == 0
@@ -117,8 +119,9 @@ def test_killed_worker_is_recorded_and_its_run_retried(tmp_path: Path) -> None:
 
     killer = threading.Thread(target=kill_when_running)
     killer.start()
-    report, assembled = collect(tmp_path, job, workers=1)
+    report, assembled = collect(tmp_path, job, workers=1, tensorboard=True)
     killer.join()
+    assert list((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
     rec = read_records(tmp_path)[first]
     assert rec.status == "done" and rec.attempts == 2
     assert "worker process died" in rec.errors[0]

@@ -30,9 +30,7 @@ def _observation_columns(tables: list[pa.Table]) -> tuple[dict[str, int], list[s
         for name in t.column_names:
             if name.startswith(OBS):
                 typ = t.schema.field(name).type
-                widths.setdefault(name[len(OBS) :], set()).add(
-                    typ.list_size if pa.types.is_fixed_size_list(typ) else 0
-                )
+                widths.setdefault(name[len(OBS) :], set()).add(typ.list_size if pa.types.is_fixed_size_list(typ) else 0)
     keep = {n: next(iter(w)) for n, w in widths.items() if len(w) == 1}
     return keep, sorted(n for n, w in widths.items() if len(w) > 1)
 
@@ -56,7 +54,7 @@ def assemble(out: Path, interventions: list[Intervention]) -> Assembled:
         run_id=[iv.run_id for iv in done],
         seed=[iv.seed for iv in done],
         weights={c: [iv.weights.get(c) for iv in done] for c in components},
-        fitness=[records[iv.run_id].fitness for iv in done],
+        fitness=[float(records[iv.run_id].fitness or 0.0) for iv in done],
         w_low=[iv.w_low for iv in done],
         w_high=[iv.w_high for iv in done],
         summaries={v: [records[iv.run_id].summaries.get(v) for iv in done] for v in variables},
@@ -81,19 +79,17 @@ def assemble(out: Path, interventions: list[Intervention]) -> Assembled:
     steps = make_step_table(
         task=[s for t in tables for s in t.column("task").to_pylist()],
         run_id=[s for t in tables for s in t.column("run_id").to_pylist()],
-        episode=np.concatenate([t.column("episode").to_numpy() for t in tables]),
-        t=np.concatenate([t.column("t").to_numpy() for t in tables]),
+        episode=[x for t in tables for x in t.column("episode").to_pylist()],
+        t=[x for t in tables for x in t.column("t").to_pylist()],
         variables={v: joined[VAR + v] for v in variables},
         present={v: joined[PRESENT + v] for v in variables},
-        score=np.concatenate([t.column("score").to_numpy() for t in tables]),
-        success=np.concatenate([t.column("success").to_numpy(zero_copy_only=False) for t in tables]),
+        score=[x for t in tables for x in t.column("score").to_pylist()],
+        success=[x for t in tables for x in t.column("success").to_pylist()],
         observations={n: joined[OBS + n] for n in obs_keep},
     )
     write_table(macro, out / "macro.parquet")
     write_table(steps, out / "steps.parquet")
-    return Assembled(
-        macro_rows=macro.num_rows, step_rows=steps.num_rows, runs=len(done), dropped_observations=dropped
-    )
+    return Assembled(macro_rows=macro.num_rows, step_rows=steps.num_rows, runs=len(done), dropped_observations=dropped)
 
 
 def sizes_note(a: Assembled) -> str:

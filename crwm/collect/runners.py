@@ -95,9 +95,7 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            raise InputError(
-                "the Ray backend needs ray; install it with `pip install 'crwm[ray]'`."
-            ) from None
+            raise InputError("the Ray backend needs ray; install it with `pip install 'crwm[ray]'`.") from None
         self.ray = ray
         if not ray.is_initialized():
             if address:

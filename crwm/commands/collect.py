@@ -11,37 +11,28 @@ from rich.table import Table
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "collect", help="collect macro/micro data by training PPO on sampled reward weights"
-    )
+    p = subparsers.add_parser("collect", help="collect macro/micro data by training PPO on sampled reward weights")
     sub = p.add_subparsers(dest="collect_command", required=True, metavar="SUBCOMMAND")
 
     run = sub.add_parser("run", help="run or resume a collection into --out")
     run.add_argument("--tasks", required=True, help="comma-separated task ids (see `crwm collect tasks`)")
     run.add_argument("--n-configs", type=int, default=30, help="weight vectors per task (default 30)")
     run.add_argument("--steps", type=int, default=None, help="PPO training steps per run (default: per task)")
-    run.add_argument(
-        "--eval-episodes", type=int, default=None, help="evaluation episodes per run (default: per task)"
-    )
+    run.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per run (default: per task)")
     run.add_argument("--seed", type=int, default=0, help="seed of the weight and run-seed streams")
     run.add_argument("--w-low", type=float, default=0.0, help="lower end of the uniform weight range")
     run.add_argument("--w-high", type=float, default=1.0, help="upper end of the uniform weight range")
-    run.add_argument(
-        "--ppo", action="append", metavar="KEY=VALUE", help="override a PPO hyper-parameter (repeat)"
-    )
+    run.add_argument("--ppo", action="append", metavar="KEY=VALUE", help="override a PPO hyper-parameter (repeat)")
     run.add_argument("--workers", type=int, default=2, help="runs in flight at once (default 2)")
-    run.add_argument(
-        "--backend", choices=("pool", "ray"), default="pool", help="local process pool or Ray tasks"
-    )
+    run.add_argument("--backend", choices=("pool", "ray"), default="pool", help="local process pool or Ray tasks")
     run.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
-    run.add_argument(
-        "--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tensorboard"
-    )
+    run.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tensorboard")
     run.add_argument("--out", required=True, help="collection directory (created, or resumed when it exists)")
     run.set_defaults(func=_run)
 
     status = sub.add_parser("status", help="runs done, failed, running and pending; fitness spread per task")
     status.add_argument("out", help="a collection directory")
+    status.add_argument("--plot", default=None, metavar="PNG", help="also draw the fitness spread per task")
     status.set_defaults(func=_status)
 
     tasks = sub.add_parser("tasks", help="the registered tasks with their components")
@@ -81,7 +72,13 @@ def _run(args: argparse.Namespace) -> int:
         highlight=False,
     )
     if assembled is not None:
+        from crwm.collect.manifest import read_records
+        from crwm.collect.plot import plot_fitness
+
         console.print(f"{args.out}: {sizes_note(assembled)}", highlight=False)
+        records = [r for r in read_records(Path(args.out)).values() if r.status == "done"]
+        by_task = {t: [float(r.fitness or 0.0) for r in records if r.task == t] for t in job.tasks}
+        console.print(f"fitness spread: {plot_fitness(by_task, Path(args.out) / 'fitness.png', title=args.out)}")
     for rec in report.failed:
         console.print(f"[red]failed[/] {rec.run_id}: {'; '.join(rec.errors)}", highlight=False)
     return 1 if report.failed else 0
@@ -95,24 +92,30 @@ def _status(args: argparse.Namespace) -> int:
     interventions = manifest_interventions(manifest)
     records = read_records(out)
     running = running_markers(out)
+    by_task: dict[str, list[float]] = {}
     table = Table(title=f"collection {out}")
-    for col in ("task", "runs", "done", "failed", "running", "pending", "fitness min", "median", "max"):
-        table.add_column(col, justify="left" if col == "task" else "right")
+    table.add_column("task", no_wrap=True)
+    for col in ("runs", "done", "failed", "running", "pending", "F min", "F median", "F max"):
+        table.add_column(col, justify="right")
+    table.caption = "F: fitness of the done runs"
     for task in manifest["job"]["tasks"]:
         ids = [iv.run_id for iv in interventions if iv.task == task]
         done = [records[i] for i in ids if i in records and records[i].status == "done"]
         failed = [i for i in ids if i in records and records[i].status == "failed" and i not in running]
         live = [i for i in ids if i in running and not (i in records and records[i].status == "done")]
         fit = [r.fitness for r in done if r.fitness is not None]
+        by_task[task] = fit
         spread = [f"{min(fit):.3f}", f"{statistics.median(fit):.3f}", f"{max(fit):.3f}"] if fit else ["-"] * 3
         pending = len(ids) - len(done) - len(failed) - len(live)
-        table.add_row(
-            task, str(len(ids)), str(len(done)), str(len(failed)), str(len(live)), str(pending), *spread
-        )
+        table.add_row(task, str(len(ids)), str(len(done)), str(len(failed)), str(len(live)), str(pending), *spread)
     console = Console()
     console.print(table)
     assembled = (out / "macro.parquet").exists() and (out / "steps.parquet").exists()
     console.print(f"dataset: {'macro.parquet + steps.parquet present' if assembled else 'not assembled yet'}")
+    if args.plot:
+        from crwm.collect.plot import plot_fitness
+
+        console.print(f"fitness spread drawn in {plot_fitness(by_task, args.plot, title=str(out))}")
     return 0
 
 
@@ -128,9 +131,7 @@ def _tasks(args: argparse.Namespace) -> int:
     for task_id, cls in ADAPTERS.items():
         adapter = cls()
         config = load_task_config(task_id)
-        comps = ", ".join(
-            ("+" if pool.get(c).sense == "reward" else "-") + c for c in adapter.spec.components
-        )
+        comps = ", ".join(("+" if pool.get(c).sense == "reward" else "-") + c for c in adapter.spec.components)
         table.add_row(task_id, cls.env_id, str(config.steps), config.fitness, comps)
     Console().print(table)
     return 0

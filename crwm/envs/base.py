@@ -139,7 +139,8 @@ class ComponentRewardEnv(gym.Wrapper):
                 )
         self._sense = adapter.senses()
         self._initial: Observations = {}
-        self._prev_action = np.zeros(env.action_space.shape, dtype=np.float64)
+        self._action_shape = tuple(env.action_space.shape or ())
+        self._prev_action = np.zeros(self._action_shape, dtype=np.float64)
         probe = adapter.policy_observation(env.observation_space.sample())
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=probe.shape, dtype=np.float32)
 
@@ -154,7 +155,7 @@ class ComponentRewardEnv(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
         raw, info = self.env.reset(seed=seed, options=options)
         raw = self.adapter.on_reset(self.env, raw)
-        self._prev_action = np.zeros(self.env.action_space.shape, dtype=np.float64)
+        self._prev_action = np.zeros(self._action_shape, dtype=np.float64)
         obs = self.adapter.observations(self.env, self._prev_action, self._prev_action)
         self._initial = obs
         info = {**info, **self._info(obs)}

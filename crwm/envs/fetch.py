@@ -70,7 +70,7 @@ class FetchAdapter(TaskAdapter):
     def observations(
         self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
     ) -> Observations:
-        u = env.unwrapped
+        u: Any = env.unwrapped
         m, d = u.model, u.data
         ids = self._ids(m)
         zeros = np.zeros(4)
@@ -178,7 +178,7 @@ class FetchLift(FetchAdapter):
     env_id = "FetchPickAndPlace-v4"
 
     def on_reset(self, env: gym.Env, raw_obs: Any) -> Any:
-        u = env.unwrapped
+        u: Any = env.unwrapped
         block = u._utils.get_site_xpos(u.model, u.data, "object0").copy()
         u.goal = block + np.array([0.0, 0.0, LIFT_HEIGHT])
         return {**raw_obs, "desired_goal": u.goal.copy()}

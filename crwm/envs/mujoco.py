@@ -19,7 +19,7 @@ REACH_SHARE = 0.2
 
 def _linear_velocity(env: gym.Env, body: str) -> np.ndarray:
     """World-frame linear velocity (m/s) of a body's frame."""
-    u = env.unwrapped
+    u: Any = env.unwrapped
     res = np.zeros(6)
     mujoco.mj_objectVelocity(u.model, u.data, mujoco.mjtObj.mjOBJ_BODY, u.model.body(body).id, res, 0)
     return res[3:].copy()
@@ -48,7 +48,7 @@ class Reacher(MujocoAdapter):
     def observations(
         self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
     ) -> Observations:
-        u = env.unwrapped
+        u: Any = env.unwrapped
         return {
             "fingertip_pos": u.get_body_com("fingertip").copy(),
             "fingertip_velp": _linear_velocity(env, "fingertip"),
@@ -86,7 +86,7 @@ class Pusher(MujocoAdapter):
     def observations(
         self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
     ) -> Observations:
-        u = env.unwrapped
+        u: Any = env.unwrapped
         return {
             "tips_arm": u.get_body_com("tips_arm").copy(),
             "tips_velp": _linear_velocity(env, "tips_arm"),
