@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import signal
@@ -86,6 +87,10 @@ def test_rerun_skips_done_runs_and_refuses_another_job(pool_collection: Path) ->
     assert before == {p.name: p.stat().st_mtime_ns for p in (pool_collection / "runs").glob("*.json")}
     with pytest.raises(InputError, match="different collection"):
         collect(pool_collection, tiny_job(n_configs=3), workers=2)
+    with open(pool_collection / ".lock", "w") as held:  # as a second driver would find it
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(InputError, match="another `crwm collect run`"):
+            collect(pool_collection, tiny_job(), workers=2)
 
 
 def test_status_and_tasks_commands(

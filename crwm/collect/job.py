@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -110,23 +112,37 @@ def collect(
     """Run (or resume) the collection in `out` and assemble its dataset from the done runs."""
     if workers <= 0:
         raise InputError(f"--workers {workers}: give at least 1 worker.")
+    if backend not in ("pool", "ray"):
+        raise InputError(f"unknown backend {backend!r}; choose pool or ray.")
     out = Path(out)
     console = console or Console(stderr=True)
     interventions = sample_interventions(job.tasks, job.n_configs, job.seed, job.w_low, job.w_high)
-    create_or_check(out, job, interventions, " ".join(sys.argv))
-    interventions = manifest_interventions(read_manifest(out))
-    runner: PoolBackend | RayBackend
-    if backend == "pool":
-        runner = PoolBackend(workers)
-    elif backend == "ray":
-        runner = RayBackend(workers, address)
-    else:
-        raise InputError(f"unknown backend {backend!r}; choose pool or ray.")
-    progress = _Progress(len(interventions), _done_count(out, interventions), console)
-    with progress.bar:
-        report = run_pending(out, job, interventions, runner, workers, tensorboard, on_record=progress)
-    assembled = assemble(out, interventions) if report.done or report.skipped else None
+    out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out):
+        create_or_check(out, job, interventions, " ".join(sys.argv))
+        interventions = manifest_interventions(read_manifest(out))
+        runner = PoolBackend(workers) if backend == "pool" else RayBackend(workers, address)
+        progress = _Progress(len(interventions), _done_count(out, interventions), console)
+        with progress.bar:
+            report = run_pending(out, job, interventions, runner, workers, tensorboard, on_record=progress)
+        assembled = assemble(out, interventions) if report.done or report.skipped else None
     return report, assembled
+
+
+@contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Hold `out/.lock` so two drivers never work one directory; the OS drops it if the driver is killed."""
+    with open(out / ".lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(
+                f"another `crwm collect run` is working in {str(out)!r}; wait for it, or stop it and rerun."
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _done_count(out: Path, interventions: list[Intervention]) -> int:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import socket
 import statistics
 from pathlib import Path
 
@@ -102,7 +104,9 @@ def _status(args: argparse.Namespace) -> int:
         ids = [iv.run_id for iv in interventions if iv.task == task]
         done = [records[i] for i in ids if i in records and records[i].status == "done"]
         failed = [i for i in ids if i in records and records[i].status == "failed" and i not in running]
-        live = [i for i in ids if i in running and not (i in records and records[i].status == "done")]
+        live = [
+            i for i in ids if i in running and _alive(running[i]) and not (i in records and records[i].status == "done")
+        ]
         fit = [r.fitness for r in done if r.fitness is not None]
         by_task[task] = fit
         spread = [f"{min(fit):.3f}", f"{statistics.median(fit):.3f}", f"{max(fit):.3f}"] if fit else ["-"] * 3
@@ -117,6 +121,19 @@ def _status(args: argparse.Namespace) -> int:
 
         console.print(f"fitness spread drawn in {plot_fitness(by_task, args.plot, title=str(out))}")
     return 0
+
+
+def _alive(marker: dict) -> bool:
+    """Whether a run's worker still exists (unknown on another host: counted as running)."""
+    if marker.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(marker["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, KeyError, ValueError):
+        return True
+    return True
 
 
 def _tasks(args: argparse.Namespace) -> int:
