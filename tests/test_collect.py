@@ -20,6 +20,7 @@ import pytest
 from crwm.cli import main
 from crwm.collect import collect, make_job, read_records, sample_interventions
 from crwm.collect.manifest import run_paths
+from crwm.collect.runners import interleaved
 from crwm.dataset import read_macro_table, read_step_table, transition_pairs
 from crwm.errors import InputError
 from crwm.rl.config import parse_overrides
@@ -55,6 +56,9 @@ def test_interventions_are_seeded_uniform_and_independent_per_task() -> None:
         sample_interventions(["Reacher-v5"], 3, w_low=1.0, w_high=1.0)
     with pytest.raises(InputError, match="KEY=VALUE"):
         parse_overrides(["n_step=3"])
+    # runs are scheduled config-major, so a stopped job has covered every task
+    order = [i.run_id for i in interleaved(a)][:4]
+    assert [r.split(".")[0] for r in order] == ["Reacher-v5", "Pusher-v5", "Reacher-v5", "Pusher-v5"]
 
 
 def test_tiny_collection_writes_a_valid_dataset(pool_collection: Path) -> None:

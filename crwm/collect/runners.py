@@ -138,12 +138,22 @@ class JobReport:
         return sum(r.train_steps for r in self.done)
 
 
+def interleaved(interventions: list[Intervention]) -> list[Intervention]:
+    """Config-major order (config 0 of every task, then config 1, ...): a partial job covers every task."""
+    index: dict[str, int] = {}
+    keyed = []
+    for iv in interventions:
+        keyed.append((index.get(iv.task, 0), len(keyed), iv))
+        index[iv.task] = index.get(iv.task, 0) + 1
+    return [iv for _, _, iv in sorted(keyed, key=lambda k: (k[0], k[1]))]
+
+
 def pending_tasks(out: Path, interventions: list[Intervention]) -> tuple[list[Task], int]:
-    """Runs without a done record, in manifest order; a killed run's stale marker counts as one attempt."""
+    """Runs without a done record, interleaved over tasks; a killed run's stale marker counts as one attempt."""
     records = read_records(out)
     tasks: list[Task] = []
     skipped = 0
-    for iv in interventions:
+    for iv in interleaved(interventions):
         rec = records.get(iv.run_id)
         if rec is not None and rec.status == "done":
             skipped += 1
