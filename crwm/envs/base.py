@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -29,11 +30,11 @@ def _reduce(component: Component, value: Any) -> float:
     return float(node_value(component, value))  # type: ignore[arg-type]
 
 
-class TaskAdapter:
+class TaskAdapter(ABC):
     """One task on one simulator: what a reward can see, and how the task is judged.
 
     Subclasses set `task_id` and `env_id` and implement `_make_base_env`, `observations`,
-    `component_values`, `success` and `progress`. Everything is computed from the privileged
+    `raw_components`, `success` and `progress`. Everything is computed from the privileged
     simulator state, never from the policy's own observation vector.
     """
 
@@ -46,6 +47,7 @@ class TaskAdapter:
         self._components = [self.pool.get(c) for c in self.spec.components]
 
     # --- what subclasses provide -------------------------------------------------------------
+    @abstractmethod
     def _make_base_env(self) -> gym.Env:
         raise NotImplementedError
 
@@ -58,19 +60,23 @@ class TaskAdapter:
         """The vector the policy sees, from the base env's own observation."""
         return np.asarray(raw_obs, dtype=np.float32)
 
+    @abstractmethod
     def observations(
         self, env: gym.Env, action: np.ndarray | None = None, prev_action: np.ndarray | None = None
     ) -> Observations:
         """Privileged observations keyed exactly by `spec.observation_space`, each of its per-step shape."""
         raise NotImplementedError
 
+    @abstractmethod
     def raw_components(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
         """Per-step component values before the pool's node_value reduction."""
         raise NotImplementedError
 
+    @abstractmethod
     def success(self, obs: Mapping[str, np.ndarray]) -> bool:
         raise NotImplementedError
 
+    @abstractmethod
     def progress(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
         """Task progress in [0, 1] of `obs` relative to the episode's first observation."""
         raise NotImplementedError
