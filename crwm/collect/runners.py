@@ -141,7 +141,7 @@ class JobReport:
 def interleaved(interventions: list[Intervention]) -> list[Intervention]:
     """Config-major order (config 0 of every task, then config 1, ...): a partial job covers every task."""
     index: dict[str, int] = {}
-    keyed = []
+    keyed: list[tuple[int, int, Intervention]] = []
     for iv in interventions:
         keyed.append((index.get(iv.task, 0), len(keyed), iv))
         index[iv.task] = index.get(iv.task, 0) + 1
