@@ -137,6 +137,16 @@ def test_killed_worker_is_recorded_and_its_run_retried(tmp_path: Path) -> None:
     assert len(report.done) == 2 and assembled is not None and assembled.macro_rows == 2
 
 
+def test_a_run_that_raises_is_recorded_retried_once_and_reported(tmp_path: Path) -> None:
+    job = tiny_job(["Reacher-v5"], n_configs=1, ppo_overrides={"net_arch": "not-a-list"})
+    report, assembled = collect(tmp_path, job, workers=1)
+    assert assembled is None and not report.done
+    (rec,) = report.failed
+    assert rec.status == "failed" and rec.attempts == 2 and len(rec.errors) == 2
+    assert all("attempt" in e and "Error" in e for e in rec.errors)
+    assert read_records(tmp_path)[rec.run_id].errors == rec.errors
+
+
 def test_resume_after_the_whole_job_is_killed(tmp_path: Path) -> None:
     script = (
         "from crwm.collect import collect, make_job\n"

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from crwm.dataset import validate_step_table
 from crwm.envs import adapter_ids, get_adapter
 from crwm.errors import InputError
 from crwm.pool import load_pool, node_value
+from crwm.rl import rollout
 from crwm.task import get_task, list_tasks
 
 pytest.importorskip("gymnasium_robotics")
@@ -76,29 +78,34 @@ def test_generated_reward_code_runs_on_the_privileged_observations() -> None:
     assert reward == pytest.approx(-info["components"]["object_goal_distance"])
 
 
-def test_scripted_grasp_lifts_the_block_and_sets_the_grasp_components() -> None:
+def lift_controller(obs: dict, t: int) -> np.ndarray:
+    """Above the block, down, close the fingers, then up to the goal."""
+    grip, block = obs["grip_pos"], obs["object_pos"]
+    if t < 12:
+        target, finger = block + [0, 0, 0.06], 1.0
+    elif t < 22:
+        target, finger = block + [0, 0, -0.005], 1.0
+    elif t < 28:
+        target, finger = grip, -1.0
+    else:
+        target, finger = obs["goal_pos"], -1.0
+    return np.append(np.clip(10 * (target - grip), -1, 1), finger)
+
+
+def test_scripted_grasp_lifts_the_block_and_records_a_step_table() -> None:
     adapter = get_adapter("FetchLift-v4")
     env = adapter.make_env(seed=0)
     _, info = env.reset(seed=1)
-    obs = info["obs"]
-    assert np.allclose(obs["goal_pos"], obs["object_pos"] + [0, 0, 0.2])  # the variant's goal
-    seen = []
-    for t in range(50):
-        grip, block = info["obs"]["grip_pos"], info["obs"]["object_pos"]
-        if t < 12:
-            target, finger = block + [0, 0, 0.06], 1.0
-        elif t < 22:
-            target, finger = block + [0, 0, -0.005], 1.0
-        elif t < 28:
-            target, finger = grip, -1.0
-        else:
-            target, finger = info["obs"]["goal_pos"], -1.0
-        action = np.append(np.clip(10 * (target - grip), -1, 1), finger)
-        _, _, _, _, info = env.step(action)
-        seen.append(info["components"])
-    assert max(c["is_grasped"] for c in seen) == 1.0
-    assert seen[-1]["object_lifted"] == 1.0 and seen[-1]["object_height"] > 0.1
-    assert info["score"] > 0.7
+    assert np.allclose(info["obs"]["goal_pos"], info["obs"]["object_pos"] + [0, 0, 0.2])  # the variant's goal
+    clock = iter(range(10**6))
+    rolls = rollout(env, lambda _, info: lift_controller(info["obs"], next(clock) % 50), episodes=2, seed=1)
+    table = rolls.step_table("FetchLift-v4", "scripted")
+    validate_step_table(table)
+    assert table.num_rows == 2 * 51
+    grasped = np.array(table.column("var.is_grasped").to_pylist())
+    assert grasped.max() == 1.0
+    assert rolls.final_score[0] > 0.7 and rolls.variables["object_lifted"][50] == 1.0
+    assert rolls.variables["object_height"][50] > 0.1
     env.close()
 
 

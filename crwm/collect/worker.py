@@ -9,11 +9,9 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from crwm.collect.interventions import Intervention
 from crwm.collect.manifest import RunRecord, run_paths, write_json_atomic, write_record
-from crwm.dataset import make_step_table, write_table
+from crwm.dataset import write_table
 
 
 def execute(
@@ -51,17 +49,8 @@ def execute(
             run_name=iv.run_id,
         )
         r = outcome.rollouts
-        n = len(r.t)
-        table = make_step_table(
-            task=[iv.task] * n,
-            run_id=[iv.run_id] * n,
-            episode=r.episode,
-            t=r.t,
-            variables={k: np.asarray(v) for k, v in r.variables.items()},
-            score=r.score,
-            success=r.success,
-            observations={k: np.stack(v) for k, v in r.observations.items()},
-        )
+        table = r.step_table(iv.task, iv.run_id)
+        n = table.num_rows
         write_table(table, steps_path)
         record = RunRecord(
             run_id=iv.run_id,

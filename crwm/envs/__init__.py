@@ -27,8 +27,14 @@ The same quantities are available without stepping through the wrapper:
     adapter.success(obs) -> bool
     adapter.score(obs, initial_obs) -> float
 where `env` is any env made by `make_env` (or its base env) and `initial_obs` the episode's first
-privileged observation. Components computed from simulator state include spurious and gameable
-ones on purpose (object and joint velocities, gripper opening, height without grasp).
+privileged observation. To record trajectories (e.g. of a scripted controller) as a step table:
+
+    from crwm.rl import rollout
+    rolls = rollout(env, lambda policy_obs, info: controller(info["obs"]), episodes=10, seed=0)
+    table = rolls.step_table(task="FetchPush-v4", run_id="scripted")
+
+Components computed from simulator state include spurious and gameable ones on purpose (object
+and joint velocities, gripper opening, height without grasp).
 """
 
 from __future__ import annotations

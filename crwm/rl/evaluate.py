@@ -4,12 +4,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
+from crwm.dataset import make_step_table
 from crwm.envs.base import ComponentRewardEnv
 
-Policy = Callable[[np.ndarray], np.ndarray]
+# policy(policy_obs, info) -> action; scripted controllers read info["obs"], the privileged observations.
+Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
 
 
 @dataclass
@@ -29,7 +33,7 @@ class Rollouts:
     final_score: list[float] = field(default_factory=list)
     final_success: list[bool] = field(default_factory=list)
 
-    def add(self, episode: int, t: int, info: dict) -> None:
+    def add(self, episode: int, t: int, info: dict[str, Any]) -> None:
         self.episode.append(episode)
         self.t.append(t)
         for k, v in info["obs"].items():
@@ -44,20 +48,34 @@ class Rollouts:
         values = self.final_success if rule == "success" else self.final_score
         return float(np.mean(values)) if values else 0.0
 
+    def step_table(self, task: str, run_id: str) -> pa.Table:
+        """These rollouts as a step table (crwm.dataset), observations included."""
+        n = len(self.t)
+        return make_step_table(
+            task=[task] * n,
+            run_id=[run_id] * n,
+            episode=self.episode,
+            t=self.t,
+            variables={k: np.asarray(v) for k, v in self.variables.items()},
+            score=self.score,
+            success=self.success,
+            observations={k: np.stack(v) for k, v in self.observations.items()},
+        )
+
     def summaries(self) -> dict[str, float]:
         """Mean of every structural variable over all evaluation steps."""
         return {k: float(np.mean(v)) for k, v in self.variables.items()}
 
 
 def rollout(env: ComponentRewardEnv, policy: Policy, episodes: int, seed: int) -> Rollouts:
-    """Run `episodes` episodes with reset seeds seed, seed+1, ...; `policy` maps a policy obs to an action."""
+    """Run `episodes` episodes with reset seeds seed, seed+1, ...; `policy(obs, info)` gives the action."""
     out = Rollouts()
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
         out.add(ep, 0, info)
         t, done = 0, False
         while not done:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
+            obs, _, terminated, truncated, info = env.step(policy(obs, info))
             t += 1
             out.add(ep, t, info)
             done = terminated or truncated

@@ -45,9 +45,7 @@ def train_policy(
 
     torch.set_num_threads(1)
     adapter = get_adapter(task_id)
-    venv: Any = VecMonitor(
-        DummyVecEnv([lambda: adapter.make_env(weights=weights) for _ in range(config.n_envs)])
-    )
+    venv: Any = VecMonitor(DummyVecEnv([lambda: adapter.make_env(weights=weights) for _ in range(config.n_envs)]))
     norm = None
     ppo = dict(config.ppo)
     net_arch = ppo.pop("net_arch", [64, 64])
@@ -93,7 +91,7 @@ def train_and_evaluate(
     model, norm = train_policy(task_id, weights, seed, steps, config, tensorboard_dir, run_name)
     t1 = time.perf_counter()
 
-    def policy(obs: np.ndarray) -> np.ndarray:
+    def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         x = norm.normalize_obs(obs[None]) if norm is not None else obs[None]
         action, _ = model.predict(x, deterministic=True)
         return np.asarray(action[0])
