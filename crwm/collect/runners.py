@@ -89,7 +89,12 @@ class PoolBackend:
 
 
 class RayBackend:
-    """Ray tasks (one CPU each) on a running cluster (`address`) or a local instance started here."""
+    """Ray tasks (one CPU each) on a running cluster (`address`) or a local instance started here.
+
+    Workers write their run files straight into the collection directory, so on a multi-node
+    cluster that directory must be on a filesystem every node mounts, and crwm[sim] must be
+    installed on every node.
+    """
 
     def __init__(self, workers: int, address: str | None) -> None:
         try:

@@ -27,7 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--ppo", action="append", metavar="KEY=VALUE", help="override a PPO hyper-parameter (repeat)")
     run.add_argument("--workers", type=int, default=2, help="runs in flight at once (default 2)")
     run.add_argument("--backend", choices=("pool", "ray"), default="pool", help="local process pool or Ray tasks")
-    run.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
+    run.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address (default: a local instance); --out must be on storage every node mounts",
+    )
     run.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs under OUT/tensorboard")
     run.add_argument("--out", required=True, help="collection directory (created, or resumed when it exists)")
     run.set_defaults(func=_run)
