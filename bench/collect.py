@@ -6,6 +6,7 @@ observations, components, score). With 2 workers both run as 2 concurrent proces
 throughput is summed over them.
 
     python bench/collect.py [--tasks Reacher-v5,FetchPush-v4] [--raw-steps 1000] [--ppo-steps 2048]
+                            [--repeat 3] [--ppo-repeat 1] [--json out.json]
 """
 
 from __future__ import annotations
@@ -89,6 +90,8 @@ def main() -> None:
     parser.add_argument("--raw-steps", type=int, default=1000)
     parser.add_argument("--ppo-steps", type=int, default=2048)
     parser.add_argument("--workers", default="1,2")
+    parser.add_argument("--repeat", type=int, default=3, help="alternating tries of the raw-step measurement")
+    parser.add_argument("--ppo-repeat", type=int, default=1, help="alternating tries of the PPO measurement")
     parser.add_argument("--json", default=None, help="also write the numbers to this file")
     args = parser.parse_args()
     rows = []
@@ -97,10 +100,17 @@ def main() -> None:
         table.add_column(col, justify="left" if col == "task" else "right")
     for task_id in args.tasks.split(","):
         for workers in [int(w) for w in args.workers.split(",")]:
-            r = {"task": task_id, "workers": workers}
-            for kind in ("bare", "adapter"):
-                r[f"raw_{kind}"] = throughput(raw_steps, task_id, kind, args.raw_steps, workers)
-                r[f"ppo_{kind}"] = throughput(ppo_steps, task_id, kind, args.ppo_steps, workers)
+            r: dict = {"task": task_id, "workers": workers}
+            # Alternate peer and adapter and keep each one's best: the machine is shared, and the best
+            # of a few alternating tries is the least disturbed measurement of both.
+            for _ in range(args.repeat):
+                for kind in ("bare", "adapter"):
+                    raw = throughput(raw_steps, task_id, kind, args.raw_steps, workers)
+                    r[f"raw_{kind}"] = max(r.get(f"raw_{kind}", 0.0), raw)
+            for _ in range(args.ppo_repeat):
+                for kind in ("bare", "adapter"):
+                    ppo = throughput(ppo_steps, task_id, kind, args.ppo_steps, workers)
+                    r[f"ppo_{kind}"] = max(r.get(f"ppo_{kind}", 0.0), ppo)
             rows.append(r)
             table.add_row(
                 task_id,
