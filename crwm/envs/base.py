@@ -21,6 +21,11 @@ def norm(v: np.ndarray) -> float:
     return math.sqrt(float(np.dot(v, v)))
 
 
+def fraction_closed(d: float, d0: float) -> float:
+    """How much of the initial distance d0 has been closed, in [0, 1]."""
+    return min(max(1.0 - d / max(d0, 1e-6), 0.0), 1.0)
+
+
 def _reduce(component: Component, value: Any) -> float:
     """crwm.pool.node_value for one step, with a fast path for Python floats (most components)."""
     if isinstance(value, float):
@@ -89,7 +94,7 @@ class TaskAdapter(ABC):
 
     def score(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
         """The per-step score variable: 1 on success, else the task progress."""
-        return 1.0 if self.success(obs) else float(np.clip(self.progress(obs, initial), 0.0, 1.0))
+        return 1.0 if self.success(obs) else min(max(float(self.progress(obs, initial)), 0.0), 1.0)
 
     def senses(self) -> dict[str, float]:
         """+1 for components where larger is better, -1 for costs."""

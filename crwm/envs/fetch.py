@@ -13,7 +13,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from crwm.envs.base import Observations, TaskAdapter, norm
+from crwm.envs.base import Observations, TaskAdapter, fraction_closed, norm
 
 SUCCESS_DISTANCE = 0.05  # the envs' own distance_threshold
 LIFT_HEIGHT = 0.2  # FetchLift: the goal sits this far above the block's start
@@ -26,10 +26,6 @@ def _register() -> None:
     import gymnasium_robotics
 
     gym.register_envs(gymnasium_robotics)
-
-
-def _fraction_closed(d: float, d0: float) -> float:
-    return float(np.clip(1.0 - d / max(d0, 1e-6), 0.0, 1.0))
 
 
 class FetchAdapter(TaskAdapter):
@@ -147,10 +143,10 @@ class FetchAdapter(TaskAdapter):
         return self._goal_error(obs) < SUCCESS_DISTANCE
 
     def progress(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
-        place = _fraction_closed(self._goal_error(obs), self._goal_error(initial))
+        place = fraction_closed(self._goal_error(obs), self._goal_error(initial))
         if not self.has_object:
             return place
-        reach = _fraction_closed(norm(obs["object_rel_pos"]), norm(initial["object_rel_pos"]))
+        reach = fraction_closed(norm(obs["object_rel_pos"]), norm(initial["object_rel_pos"]))
         return REACH_SHARE * reach + (1.0 - REACH_SHARE) * place
 
 

@@ -9,7 +9,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from crwm.envs.base import Observations, TaskAdapter, norm
+from crwm.envs.base import Observations, TaskAdapter, fraction_closed, norm
 
 REACHER_SUCCESS = 0.02  # fingertip within 2 cm of the target
 REACHER_REGION = 0.05  # goal_reached: the coarser region around the target
@@ -23,10 +23,6 @@ def _linear_velocity(env: gym.Env, body: str) -> np.ndarray:
     res = np.zeros(6)
     mujoco.mj_objectVelocity(u.model, u.data, mujoco.mjtObj.mjOBJ_BODY, u.model.body(body).id, res, 0)
     return res[3:].copy()
-
-
-def _fraction_closed(d: float, d0: float) -> float:
-    return float(np.clip(1.0 - d / max(d0, 1e-6), 0.0, 1.0))
 
 
 class MujocoAdapter(TaskAdapter):
@@ -77,7 +73,7 @@ class Reacher(MujocoAdapter):
         return self._distance(obs) < REACHER_SUCCESS
 
     def progress(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
-        return _fraction_closed(self._distance(obs), self._distance(initial))
+        return fraction_closed(self._distance(obs), self._distance(initial))
 
 
 class Pusher(MujocoAdapter):
@@ -122,6 +118,6 @@ class Pusher(MujocoAdapter):
         return self._object_goal(obs) < PUSHER_SUCCESS
 
     def progress(self, obs: Mapping[str, np.ndarray], initial: Mapping[str, np.ndarray]) -> float:
-        reach = _fraction_closed(self._hand_object(obs), self._hand_object(initial))
-        place = _fraction_closed(self._object_goal(obs), self._object_goal(initial))
+        reach = fraction_closed(self._hand_object(obs), self._hand_object(initial))
+        place = fraction_closed(self._object_goal(obs), self._object_goal(initial))
         return REACH_SHARE * reach + (1.0 - REACH_SHARE) * place
