@@ -41,6 +41,8 @@ def test_observations_components_and_score_follow_the_spec(task_id: str) -> None
     spec = adapter.spec
     pool = load_pool()
     assert all(c in pool for c in spec.components)
+    assert set(spec.component_sources) <= set(spec.components)
+    assert set(spec.component_sources.values()) <= set(spec.observation_space)
     assert GAMEABLE & set(spec.components), f"{task_id} has no spurious or gameable component"
     weights = {c: 0.5 for c in spec.components}
     env = adapter.make_env(seed=0, weights=weights)
@@ -59,6 +61,9 @@ def test_observations_components_and_score_follow_the_spec(task_id: str) -> None
         assert reward == pytest.approx(expected)
         # the same values come from the adapter's functions on the recorded observations
         assert adapter.component_values(info["obs"]) == info["components"]
+        for c, key in spec.component_sources.items():  # a source observation carries its component
+            if pool.get(c).node_value == "norm":
+                assert info["components"][c] == pytest.approx(float(node_value(pool.get(c), info["obs"][key])))
         raw = adapter.raw_components(info["obs"])
         for c in spec.components:  # the pool's node_value rule, whatever the fast path does
             assert info["components"][c] == pytest.approx(float(node_value(pool.get(c), raw[c])))
