@@ -32,6 +32,7 @@ class FetchAdapter(TaskAdapter):
     """Shared state reading of the Fetch arm; `has_object` tasks add the block's state."""
 
     has_object = True
+    locked_gripper = False  # the env pins the fingers shut (Reach, Push, Slide)
 
     def _make_base_env(self) -> gym.Env:
         _register()
@@ -111,7 +112,7 @@ class FetchAdapter(TaskAdapter):
         goal = obs["goal_pos"]
         out: dict[str, Any] = {
             "hand_velocity": obs["grip_velp"],
-            "gripper_opening": float(np.sum(obs["gripper_state"])),
+            "gripper_opening": self._gripper_opening(obs),
             "action_magnitude": obs["action"],
             "action_rate": obs["action"] - obs["prev_action"],
             "success": float(self.success(obs)),
@@ -135,6 +136,12 @@ class FetchAdapter(TaskAdapter):
         )
         return out
 
+    def _gripper_opening(self, obs: Mapping[str, np.ndarray]) -> float:
+        """Finger width in m; where the env locks the fingers, the opening the policy commands (action[3])."""
+        if self.locked_gripper:
+            return float(obs["action"][3])
+        return float(np.sum(obs["gripper_state"]))
+
     def _goal_error(self, obs: Mapping[str, np.ndarray]) -> float:
         achieved = obs["object_pos"] if self.has_object else obs["grip_pos"]
         return norm(achieved - obs["goal_pos"])
@@ -153,10 +160,12 @@ class FetchAdapter(TaskAdapter):
 class FetchReach(FetchAdapter):
     task_id = env_id = "FetchReach-v4"
     has_object = False
+    locked_gripper = True
 
 
 class FetchPush(FetchAdapter):
     task_id = env_id = "FetchPush-v4"
+    locked_gripper = True
 
 
 class FetchPickAndPlace(FetchAdapter):
@@ -165,6 +174,7 @@ class FetchPickAndPlace(FetchAdapter):
 
 class FetchSlide(FetchAdapter):
     task_id = env_id = "FetchSlide-v4"
+    locked_gripper = True
 
 
 class FetchLift(FetchAdapter):
