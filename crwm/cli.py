@@ -16,6 +16,7 @@ from crwm.errors import CRWMError
 # `func(args) -> int`. Only the module of the command being run is imported, so that `crwm components`
 # does not pay for torch.
 COMMANDS = (
+    "crwm.commands.collect",
     "crwm.commands.components",
     "crwm.commands.graph",
     "crwm.commands.validate",
