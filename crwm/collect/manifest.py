@@ -12,14 +12,13 @@ Every file is written atomically (temporary file, then rename), so a killed job 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, Field
 
 from crwm import __version__
+from crwm.atomic import atomic_path
 from crwm.collect.interventions import Intervention
 from crwm.errors import InputError
 
@@ -56,15 +55,8 @@ class RunRecord(BaseModel):
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
 
 
 def run_paths(out: Path, run_id: str) -> tuple[Path, Path, Path]:
