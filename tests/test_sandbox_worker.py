@@ -302,3 +302,14 @@ def test_worker_dies_with_a_killed_host(bwrap: bool | None) -> None:
         Path(f"/proc/{worker}").exists() and "Z" not in Path(f"/proc/{worker}/stat").read_text().split()[2]
     )
     assert not alive, "the worker outlived its host"
+
+
+def test_code_under_tmp_is_bound_back_into_the_private_tmp(tmp_path) -> None:
+    from crwm.sandbox.host import _rebind_under_tmp
+
+    checkout = tmp_path / "checkout"
+    (checkout / "crwm").mkdir(parents=True)
+    args = _rebind_under_tmp({"PYTHONPATH": f"{checkout}:{checkout / 'crwm'}:/usr/lib"})
+    assert ["--ro-bind", str(checkout.resolve()), str(checkout.resolve())] == args[args.index(str(checkout.resolve())) - 1 :][:3]
+    assert str((checkout / "crwm").resolve()) not in args  # covered by its parent's bind
+    assert "/usr/lib" not in args

@@ -179,7 +179,11 @@ class Sandbox:
             if not self._bwrap_broken:
                 self.isolation_note = "bubblewrap disabled" if self.want_bwrap is False else "bwrap not installed"
             return _Worker(command, env, "rlimits")
-        return _Worker([bwrap, *BWRAP_ARGS, "--", *command], env | {"CRWM_SANDBOX_PIDNS": "1"}, "bwrap+rlimits")
+        return _Worker(
+            [bwrap, *BWRAP_ARGS, *_rebind_under_tmp(env), "--", *command],
+            env | {"CRWM_SANDBOX_PIDNS": "1"},
+            "bwrap+rlimits",
+        )
 
     def _ensure(self) -> None:
         """A ready worker, starting one (falling back from bubblewrap if it cannot start) when needed."""
@@ -279,6 +283,22 @@ def describe_error(error: Mapping[str, Any]) -> str:
     fix = error.get("fix") or ""
     kind = error.get("kind", "error")
     return f"reward code {kind} error{where}: {error.get('message', 'unknown failure')}" + (f" {fix}" if fix else "")
+
+
+def _rebind_under_tmp(env: dict[str, str]) -> list[str]:
+    """Read-only binds for the interpreter, environment and code that live under /tmp.
+
+    The worker gets a private, empty /tmp; a checkout or virtual environment under /tmp (as in a
+    CI clone) would vanish with it and the worker could not start.
+    """
+    tmp = Path("/tmp")
+    wanted = [Path(sys.prefix), Path(sys.executable).resolve().parent, *map(Path, env["PYTHONPATH"].split(os.pathsep))]
+    wanted += [Path(p) for p in sys.path if p]
+    keep: list[Path] = []
+    for p in sorted({w.resolve() for w in wanted if w.exists()}, key=lambda q: len(q.parts)):
+        if tmp in p.parents and not any(k in p.parents for k in keep):
+            keep.append(p)
+    return [arg for p in keep for arg in ("--ro-bind", str(p), str(p))]
 
 
 def _worker_env() -> dict[str, str]:
