@@ -99,22 +99,8 @@ def read_exact(fd: int, n: int, deadline: float | None) -> bytes:
     return b"".join(chunks)
 
 
-def read_frame(
-    fd: int, deadline: float | None, max_bytes: int = 1 << 30
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read one frame; frames over `max_bytes` are refused before their body is read."""
-    (n,) = struct.unpack("<Q", read_exact(fd, 8, deadline))
-    if n > min(MAX_HEADER_BYTES, max_bytes):
-        raise WireError(f"frame header of {n} bytes exceeds the limit")
-    header = read_exact(fd, n, deadline)
-    size = body_size(header)
-    if n + size > max_bytes:
-        raise WireError(f"frame of {n + size} bytes exceeds the limit of {max_bytes} bytes")
-    return decode(header, read_exact(fd, size, deadline))
-
-
-def read_raw(fd: int, deadline: float | None, max_bytes: int = 1 << 30) -> tuple[dict[str, Any], bytes]:
-    """Read one frame without decoding its arrays: (meta, the whole frame's bytes), to pass it on."""
+def _read_header(fd: int, deadline: float | None, max_bytes: int) -> tuple[bytes, bytes, int]:
+    """(length prefix, header, body size) of the next frame; oversized frames are refused before the body."""
     prefix = read_exact(fd, 8, deadline)
     (n,) = struct.unpack("<Q", prefix)
     if n > min(MAX_HEADER_BYTES, max_bytes):
@@ -123,6 +109,20 @@ def read_raw(fd: int, deadline: float | None, max_bytes: int = 1 << 30) -> tuple
     size = body_size(header)
     if n + size > max_bytes:
         raise WireError(f"frame of {n + size} bytes exceeds the limit of {max_bytes} bytes")
+    return prefix, header, size
+
+
+def read_frame(
+    fd: int, deadline: float | None, max_bytes: int = 1 << 30
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read one frame; frames over `max_bytes` are refused before their body is read."""
+    _, header, size = _read_header(fd, deadline, max_bytes)
+    return decode(header, read_exact(fd, size, deadline))
+
+
+def read_raw(fd: int, deadline: float | None, max_bytes: int = 1 << 30) -> tuple[dict[str, Any], bytes]:
+    """Read one frame without decoding its arrays: (meta, the whole frame's bytes), to pass it on."""
+    prefix, header, size = _read_header(fd, deadline, max_bytes)
     try:
         meta = json.loads(header)["meta"]
     except (ValueError, KeyError, TypeError) as e:
